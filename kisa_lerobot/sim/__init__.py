@@ -1,0 +1,1 @@
+"""Simulated benchmarks used to measure KISA and to roll out policies."""
