@@ -1,0 +1,1 @@
+"""LCBC: a language-conditioned decision transformer as a LeRobot policy plugin."""

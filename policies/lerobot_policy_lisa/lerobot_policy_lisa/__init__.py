@@ -1,0 +1,1 @@
+"""LISA: a hierarchical skill-conditioned decision transformer as a LeRobot policy plugin."""
