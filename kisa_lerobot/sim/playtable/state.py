@@ -56,3 +56,24 @@ class SceneInfo:
 
     def block_euler(self, color: str) -> np.ndarray:
         return self.scene_obs[BLOCK_SLICES[color]][3:]
+
+
+# Where a block can be in a symbolic (CALVIN-style) state. "slider_left" / "slider_right" are the
+# two halves of the shelf behind the sliding door; the door covers one half at a time.
+BLOCK_PLACES = ("table", "slider_left", "slider_right", "drawer")
+
+
+@dataclass(frozen=True)
+class SymbolicState:
+    """A CALVIN-style discrete start state; the env samples continuous block poses within it."""
+
+    led: bool = False
+    lightbulb: bool = False
+    slider: str = "left"  # "left" or "right": where the sliding door is
+    drawer: str = "closed"  # "closed" or "open"
+    red_block: str = "table"
+    blue_block: str = "table"
+    pink_block: str = "table"
+
+    def block_place(self, color: str) -> str:
+        return getattr(self, f"{color}_block")
