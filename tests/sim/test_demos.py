@@ -1,0 +1,130 @@
+"""Playtable demo generation: real experts in real physics, written as real LeRobot datasets."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from kisa_lerobot.sim.playtable import demos
+from kisa_lerobot.sim.playtable.demos import DemoConfig, generate_demos, generate_with_retries
+
+
+def small_config(tmp_path, **kw) -> DemoConfig:
+    base = dict(
+        output_dir=str(tmp_path / "demos"),
+        train_episodes=2,
+        test_episodes=1,
+        min_tasks=2,
+        max_tasks=3,
+        static_size=48,
+        gripper_camera=False,
+        shard_size=1,
+        workers=1,
+        contact_sheet=True,
+    )
+    base.update(kw)
+    return DemoConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def small_env():
+    from kisa_lerobot.sim.playtable.env import PlaytableEnv
+
+    env = PlaytableEnv(static_size=48, gripper_camera=False)
+    yield env
+    env.close()
+
+
+def test_episode_is_deterministic_for_a_seed(small_env, tmp_path):
+    cfg = small_config(tmp_path)
+    a = generate_with_retries(small_env, cfg, "train", 3)
+    b = generate_with_retries(small_env, cfg, "train", 3)
+    assert a.tasks == b.tasks and a.keyframes == b.keyframes
+    np.testing.assert_array_equal(a.static, b.static)
+    np.testing.assert_array_equal(a.environment_state, b.environment_state)
+    np.testing.assert_array_equal(a.action, b.action)
+    c = generate_with_retries(small_env, cfg, "test", 3)
+    assert not np.array_equal(a.environment_state[0], c.environment_state[0])  # disjoint seed streams
+
+
+def test_keyframes_are_where_the_oracle_reports_done(small_env, tmp_path):
+    from kisa_lerobot.sim.playtable.tasks import task_success
+
+    rec = generate_with_retries(small_env, small_config(tmp_path), "train", 5)
+    assert rec.keyframes[-1] == rec.length - 1
+    assert all(a < b for a, b in zip(rec.keyframes, rec.keyframes[1:], strict=False))
+    # replay the recorded actions: every subtask becomes done exactly at its keyframe
+    small_env.reset(seed=rec.seed, options={"initial_state": rec.initial_state, "tasks": rec.tasks})
+    start = small_env.unwrapped.scene_info()
+    done_at = []
+    for t in range(rec.length - 1):
+        _, _, _, _, info = small_env.step(rec.action[t])
+        if info["subtask_success"]:
+            done_at.append(t + 1)
+            now = small_env.unwrapped.scene_info()
+            assert task_success(rec.tasks[len(done_at) - 1], start, now)
+            start = now
+    assert done_at == rec.keyframes
+
+
+def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypatch):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from kisa_lerobot.data import read_annotations, read_skill_library
+    from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library
+
+    cfg = small_config(tmp_path)
+    real_write = demos._write_shard
+    calls = []
+
+    def interrupted(records, cfg_, path):
+        calls.append(path.name)
+        if path.name == "shard_00001":
+            raise KeyboardInterrupt  # the run dies while writing the second train shard
+        real_write(records, cfg_, path)
+
+    monkeypatch.setattr(demos, "_write_shard", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        generate_demos(cfg)
+    shards = tmp_path / "demos" / ".train.work" / "shards"
+    assert sorted(p.name for p in shards.iterdir() if not p.name.startswith(".")) == ["shard_00000"]
+    assert not (tmp_path / "demos" / "train").exists()
+
+    calls.clear()
+    monkeypatch.setattr(demos, "_write_shard", lambda r, c, p: (calls.append(p.name), real_write(r, c, p)))
+    paths = generate_demos(cfg)
+    assert calls == ["shard_00001", "shard_00000"]  # resumed train shard 1, then the test split
+    assert set(paths) == {"train", "test"}
+
+    ds = LeRobotDataset("local/playtable_demos_train", root=paths["train"], video_backend="pyav")
+    assert ds.num_episodes == 2
+    item = ds[0]
+    assert item[demos.STATIC_KEY].shape == (3, 48, 48)
+    for key in ("observation.state", "observation.environment_state", "action", "skill_index", "keyframe"):
+        assert key in item
+    summaries = json.loads((paths["train"] / demos.EPISODES_META_FILE).read_text())
+    ann = read_annotations(ds)
+    assert read_skill_library(paths["train"]) == skill_library()
+    # no duplicated or missing episodes: the resumed dataset equals a direct generation of each episode
+    from kisa_lerobot.sim.playtable.env import PlaytableEnv
+
+    env = PlaytableEnv(static_size=48, gripper_camera=False)
+    for ep, s in enumerate(summaries):
+        direct = generate_with_retries(env, cfg, "train", ep)
+        assert s["tasks"] == direct.tasks and s["keyframes"] == direct.keyframes
+        assert ann[ep].keyframes.tolist() == s["keyframes"]
+        assert [seg.skill for seg in ann[ep].segments] == [skill_index_of_task(t) for t in s["tasks"]]
+        states = np.stack(
+            [ds[int(i)]["observation.environment_state"].numpy() for i in range(*episode_range(ds, ep))]
+        )
+        np.testing.assert_allclose(states, direct.environment_state, atol=1e-6)
+    env.close()
+    assert ds.meta.tasks is not None and len(ds.meta.tasks) >= 1
+    assert (tmp_path / "demos" / "contact_sheet.png").stat().st_size > 10_000
+
+
+def episode_range(ds, ep: int) -> tuple[int, int]:
+    row = ds.meta.episodes[ep]
+    return int(row["dataset_from_index"]), int(row["dataset_to_index"])
