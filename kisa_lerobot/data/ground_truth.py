@@ -1,0 +1,185 @@
+"""Reading annotations back out of a dataset: how training and evaluation get ground truth.
+
+Two sources, in order of preference:
+
+1. our columns ``keyframe`` / ``skill_index`` / ``skill_confidence`` (written by ``writer``). The
+   segment boundaries come from the ``language_persistent`` subtask rows when they agree with the
+   columns (our writer writes one row per segment, so boundaries between two segments of the same
+   skill survive); otherwise segments split wherever the skill changes and after every keyframe.
+2. ``language_persistent`` rows of style ``"subtask"`` only (e.g. a dataset labelled by LeRobot's own
+   ``lerobot-annotate`` or by hand): each row starts a segment at the frame whose stored timestamp is
+   nearest to the row's; ``content`` is mapped to a skill through the library (name or any
+   instruction; ``None`` = unknown, -1). Frames before the first row are unknown. Keyframes are the
+   end frames of the segments of known skill, confidence is 1.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment
+from kisa_lerobot.data.columns import KEYFRAME, SKILL_CONFIDENCE, SKILL_INDEX, SKILLS_META_FILE, UNKNOWN_SKILL
+from kisa_lerobot.data.skill_library import SkillLibrary, SkillLibraryError
+
+SUBTASK_STYLE = "subtask"
+
+
+class NoAnnotationsError(ValueError):
+    """The dataset carries neither our columns nor subtask rows."""
+
+
+def read_skills_metadata(dataset_root: str | Path) -> dict:
+    """The whole ``meta/skills.json`` document (library + ``provenance``)."""
+    path = Path(dataset_root) / SKILLS_META_FILE
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} does not exist: this dataset was not written by kisa-lerobot. Pass the skill library "
+            "explicitly (SkillLibrary.load(path)) or annotate the dataset first."
+        )
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise SkillLibraryError(
+            f"{path} is not valid JSON ({e}); rewrite it with write_annotated_dataset."
+        ) from e
+
+
+def read_skill_library(dataset_root: str | Path) -> SkillLibrary:
+    """The skill library stored with an annotated dataset (``meta/skills.json``)."""
+    doc = read_skills_metadata(dataset_root)
+    try:
+        return SkillLibrary.from_dict(doc)
+    except SkillLibraryError as e:
+        raise SkillLibraryError(f"{Path(dataset_root) / SKILLS_META_FILE}: {e}") from e
+
+
+def _read_frames(dataset, columns: list[str]):
+    import pandas as pd
+
+    files = sorted((Path(dataset.root) / "data").glob("*/*.parquet"))
+    if not files:
+        raise FileNotFoundError(f"No data parquet files under {Path(dataset.root) / 'data'}.")
+    df = pd.concat([pd.read_parquet(p, columns=columns) for p in files], ignore_index=True)
+    return df.sort_values("index", kind="stable").reset_index(drop=True)
+
+
+def _subtask_rows(value) -> list[dict]:
+    rows = [dict(r) for r in (value if value is not None else []) if r.get("style") == SUBTASK_STYLE]
+    return sorted(rows, key=lambda r: float(r["timestamp"]))
+
+
+def _starts_from_rows(rows: list[dict], timestamps: np.ndarray) -> list[tuple[int, dict]]:
+    """(start frame, row) per row: the frame whose stored timestamp is nearest the row's."""
+    out: list[tuple[int, dict]] = []
+    for r in rows:
+        frame = int(np.argmin(np.abs(timestamps.astype(np.float64) - float(r["timestamp"]))))
+        if out and out[-1][0] == frame:
+            out[-1] = (frame, r)  # two rows on one frame: the later one wins, as in active_at
+        else:
+            out.append((frame, r))
+    return out
+
+
+def _segments_from_starts(starts: list[int], skill: np.ndarray) -> tuple[Segment, ...] | None:
+    """Segments starting at ``starts`` (frame 0 added), or None if the skill is not constant inside."""
+    n = len(skill)
+    starts = sorted(set([0, *starts]))
+    segs = []
+    for a, b in zip(starts, [*starts[1:], n], strict=True):
+        values = skill[a:b]
+        if np.any(values != values[0]):
+            return None
+        segs.append(Segment(a, b - 1, int(values[0])))
+    return tuple(segs)
+
+
+def _segments_from_columns(keyframe: np.ndarray, skill: np.ndarray) -> tuple[Segment, ...]:
+    n = len(skill)
+    starts = set((np.flatnonzero(np.diff(skill) != 0) + 1).tolist())
+    starts |= {int(k) + 1 for k in np.flatnonzero(keyframe) if k + 1 < n}
+    segs = _segments_from_starts(sorted(starts), skill)
+    assert segs is not None  # splitting at every skill change always gives constant segments
+    return segs
+
+
+def read_annotations(dataset, library: SkillLibrary | None = None) -> dict[int, EpisodeAnnotation]:
+    """Annotations of every (loaded) episode of ``dataset``, keyed by episode index.
+
+    ``library`` is only needed for datasets that carry subtask rows but not our columns; by default it
+    is read from the dataset's ``meta/skills.json``.
+    """
+    from lerobot.datasets.language import LANGUAGE_PERSISTENT
+
+    features = dataset.meta.features
+    has_columns = all(k in features for k in (KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE))
+    has_language = LANGUAGE_PERSISTENT in features
+    if not has_columns and not has_language:
+        raise NoAnnotationsError(
+            f"Dataset {dataset.repo_id} at {dataset.root} carries no annotations: it has neither the columns "
+            f"{KEYFRAME}/{SKILL_INDEX}/{SKILL_CONFIDENCE} nor {LANGUAGE_PERSISTENT} subtask rows. Annotate it "
+            "first (kisa_lerobot.data.write_annotated_dataset, or the annotate command)."
+        )
+    cols = ["index", "episode_index", "frame_index", "timestamp"]
+    cols += [KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE] if has_columns else []
+    cols += [LANGUAGE_PERSISTENT] if has_language else []
+    df = _read_frames(dataset, cols)
+
+    if not has_columns and library is None:
+        library = read_skill_library(dataset.root)
+    wanted = None if dataset.episodes is None else {int(e) for e in dataset.episodes}
+
+    out: dict[int, EpisodeAnnotation] = {}
+    for ep_idx, ep_df in df.groupby("episode_index", sort=True):
+        ep_idx = int(ep_idx)
+        if wanted is not None and ep_idx not in wanted:
+            continue
+        ep_df = ep_df.sort_values("frame_index", kind="stable")
+        n = len(ep_df)
+        timestamps = ep_df["timestamp"].to_numpy(dtype=np.float32)
+        rows = _subtask_rows(ep_df[LANGUAGE_PERSISTENT].iloc[0]) if has_language else []
+        if has_columns:
+            keyframe = ep_df[KEYFRAME].to_numpy(dtype=bool)
+            skill = ep_df[SKILL_INDEX].to_numpy(dtype=np.int64)
+            conf = ep_df[SKILL_CONFIDENCE].to_numpy(dtype=np.float32)
+            segs = (
+                _segments_from_starts([f for f, _ in _starts_from_rows(rows, timestamps)], skill)
+                if rows
+                else None
+            )
+            if segs is None:
+                segs = _segments_from_columns(keyframe, skill)
+            out[ep_idx] = EpisodeAnnotation(ep_idx, n, np.flatnonzero(keyframe), skill, conf, segs)
+        else:
+            if not rows:
+                raise NoAnnotationsError(
+                    f"Episode {ep_idx} of {dataset.repo_id} has no {LANGUAGE_PERSISTENT} rows of style "
+                    f"'{SUBTASK_STYLE}'; label every episode or drop the unlabelled ones."
+                )
+            out[ep_idx] = _annotation_from_rows(ep_idx, n, rows, timestamps, library, dataset.repo_id)
+    return out
+
+
+def _annotation_from_rows(ep_idx, n, rows, timestamps, library: SkillLibrary, repo_id) -> EpisodeAnnotation:
+    starts = _starts_from_rows(rows, timestamps)
+    if starts[0][0] != 0:
+        starts.insert(0, (0, {"content": None}))
+    segs = []
+    for k, (start, row) in enumerate(starts):
+        end = starts[k + 1][0] - 1 if k + 1 < len(starts) else n - 1
+        content = row.get("content")
+        if content is None:
+            skill = UNKNOWN_SKILL
+        else:
+            try:
+                skill = library.index_of_text(str(content))
+            except KeyError:
+                raise NoAnnotationsError(
+                    f"Episode {ep_idx} of {repo_id}: subtask {content!r} is not a skill of the library "
+                    f"{list(library.names)}; add it (as a name or instruction) to the library you pass."
+                ) from None
+        segs.append(Segment(start, end, skill))
+    keyframes = [s.end for s in segs if s.skill != UNKNOWN_SKILL]
+    return EpisodeAnnotation.from_segments(ep_idx, n, segs, keyframes=keyframes)
