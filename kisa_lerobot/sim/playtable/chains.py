@@ -1,0 +1,261 @@
+"""Symbolic task preconditions / effects and the chain sampler (CALVIN's multistep_sequences).
+
+Each task has a list of (condition -> effect) rules over the symbolic state; a task is *possible*
+from a state when exactly one of its rules applies (CALVIN's check_sequence: `len(states) == 1`).
+E.g. "stack the blocks" while holding the red block with both others on the table has two
+outcomes, so the instruction is ambiguous and the task is not offered.
+
+Beyond `SymbolicState`'s start places, a block can be "grasped", "stacked_top" or
+"stacked_bottom" along a chain; the robot holds something iff some block is "grasped".
+
+Departures from CALVIN (all to keep the symbolic model true to the physical scene):
+- place_in_slider puts the block in the cabinet half the door leaves open (door right -> left
+  half), the half from which lift_*_block_slider can take it back; CALVIN's rule names the other
+  half, which contradicts its own lift rule. It also requires that half to be empty.
+
+Sampling. A chain of `length` tasks is drawn *uniformly among all valid chains* from its start
+state: CALVIN draws 5 distinct tasks uniformly and rejects invalid ones, which is the same
+distribution; we count valid completions instead (memoised), so sampling never loops. Constraint:
+- length <= 5 (the evaluation chains): all task categories distinct (CALVIN's rule);
+- longer chains (demos of up to 10 tasks): there are only 11 categories and the lift -> place
+  structure makes distinct categories too restrictive, so categories may repeat, but never two
+  tasks of the same category in a row (no "open the drawer, close the drawer").
+Pass `distinct_categories=` to override. Excluded compositions (ordered task tuples) are rejected
+and redrawn, so a test split can hold compositions never seen in training.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import replace
+from functools import cache
+
+import numpy as np
+
+from kisa_lerobot.sim.playtable.initial_states import balanced_initial_states, sample_initial_state
+from kisa_lerobot.sim.playtable.state import BLOCKS, SymbolicState
+from kisa_lerobot.sim.playtable.tasks import TASKS
+
+GRASPED = "grasped"
+STACKED_TOP = "stacked_top"
+STACKED_BOTTOM = "stacked_bottom"
+SLIDER_HALVES = ("slider_left", "slider_right")
+MAX_REDRAWS = 10_000
+
+
+def grasped_block(state: SymbolicState) -> str | None:
+    held = [c for c in BLOCKS if state.block_place(c) == GRASPED]
+    return held[0] if held else None
+
+
+def open_slider_half(state: SymbolicState) -> str:
+    """The cabinet half the sliding door leaves open: door right -> left half, and vice versa."""
+    return "slider_left" if state.slider == "right" else "slider_right"
+
+
+def _put(state: SymbolicState, **places: str) -> SymbolicState:
+    return replace(state, **{f"{c}_block": p for c, p in places.items()})
+
+
+def transitions(state: SymbolicState, task: str) -> list[SymbolicState]:
+    """Every next state one of `task`'s rules yields from `state` (CALVIN's valid_task)."""
+    if task not in TASKS:
+        raise KeyError(f"Unknown Playtable task {task!r}; the 34 tasks are {list(TASKS)}.")
+    held = grasped_block(state)
+    free = held is None
+    place = state.block_place
+    out: list[SymbolicState] = []
+
+    parts = task.split("_")
+    if parts[0] in ("rotate", "push") and parts[-2] == "block":
+        color = parts[1]
+        if free and place(color) == "table":
+            out.append(state)
+    elif task == "move_slider_left":
+        if free and state.slider == "right":
+            out.append(replace(state, slider="left"))
+    elif task == "move_slider_right":
+        if free and state.slider == "left":
+            out.append(replace(state, slider="right"))
+    elif task == "open_drawer":
+        if free and state.drawer == "closed":
+            out.append(replace(state, drawer="open"))
+    elif task == "close_drawer":
+        if free and state.drawer == "open":
+            out.append(replace(state, drawer="closed"))
+    elif parts[0] == "lift":
+        color, source = parts[1], parts[3]
+        p = place(color)
+        ok = {
+            "table": p == "table",
+            "slider": p in SLIDER_HALVES and p == open_slider_half(state),
+            "drawer": p == "drawer" and state.drawer == "open",
+        }[source]
+        if free and ok:
+            out.append(_put(state, **{color: GRASPED}))
+    elif task == "place_in_slider":
+        half = open_slider_half(state)
+        if held is not None and all(place(c) != half for c in BLOCKS):
+            out.append(_put(state, **{held: half}))
+    elif task == "place_in_drawer":
+        if held is not None and state.drawer == "open":
+            out.append(_put(state, **{held: "drawer"}))
+    elif task == "stack_block":
+        if held is not None:
+            for other in BLOCKS:
+                if other != held and place(other) == "table":
+                    out.append(_put(state, **{held: STACKED_TOP, other: STACKED_BOTTOM}))
+    elif task == "unstack_block":
+        tops = [c for c in BLOCKS if place(c) == STACKED_TOP]
+        bottoms = [c for c in BLOCKS if place(c) == STACKED_BOTTOM]
+        if free:
+            for top in tops:
+                for bottom in bottoms:
+                    out.append(_put(state, **{top: "table", bottom: "table"}))
+    elif task == "push_into_drawer":
+        if free and state.drawer == "open":
+            for color in BLOCKS:
+                others = [c for c in BLOCKS if c != color]
+                if place(color) == "table" and all(place(o) in SLIDER_HALVES for o in others):
+                    out.append(_put(state, **{color: "drawer"}))
+    elif task in ("turn_on_lightbulb", "turn_off_lightbulb"):
+        on = task == "turn_on_lightbulb"
+        if free and state.lightbulb != on:
+            out.append(replace(state, lightbulb=on))
+    elif task in ("turn_on_led", "turn_off_led"):
+        on = task == "turn_on_led"
+        if free and state.led != on:
+            out.append(replace(state, led=on))
+    else:  # pragma: no cover - guarded by the test that every task has rules
+        raise AssertionError(f"No symbolic rules for task {task!r}")
+    return out
+
+
+def is_possible(state: SymbolicState, task: str) -> bool:
+    """Exactly one valid transition: the instruction is unambiguous and achievable."""
+    return len(transitions(state, task)) == 1
+
+
+def apply_task(state: SymbolicState, task: str) -> SymbolicState:
+    """The state after `task`; ValueError if the task is impossible or ambiguous from `state`."""
+    nxt = transitions(state, task)
+    if len(nxt) != 1:
+        why = "impossible" if not nxt else f"ambiguous ({len(nxt)} outcomes)"
+        raise ValueError(f"Task {task!r} is {why} from {state}; choose a task possible from this state.")
+    return nxt[0]
+
+
+@cache
+def possible_tasks(state: SymbolicState) -> tuple[tuple[str, SymbolicState], ...]:
+    """(task, next state) for every task possible from `state`, in TASKS order."""
+    return tuple((t, apply_task(state, t)) for t in TASKS if is_possible(state, t))
+
+
+def _allowed(category: str, constraint, distinct: bool) -> bool:
+    return category not in constraint if distinct else category != constraint
+
+
+def _advance(category: str, constraint, distinct: bool):
+    return constraint | {category} if distinct else category
+
+
+@cache
+def count_chains(state: SymbolicState, length: int, distinct: bool, constraint=None) -> int:
+    """Number of valid chains of `length` tasks from `state`. `constraint` is the frozenset of
+    used categories (distinct) or the previous task's category (no immediate repeat)."""
+    if length == 0:
+        return 1
+    if constraint is None and distinct:
+        constraint = frozenset()
+    total = 0
+    for task, nxt in possible_tasks(state):
+        cat = TASKS[task].category
+        if _allowed(cat, constraint, distinct):
+            total += count_chains(nxt, length - 1, distinct, _advance(cat, constraint, distinct))
+    return total
+
+
+def is_valid_chain(
+    state: SymbolicState, chain: Sequence[str], distinct_categories: bool | None = None
+) -> bool:
+    """Every task possible from the state it starts in, and the category rule respected."""
+    distinct = len(chain) <= 5 if distinct_categories is None else distinct_categories
+    cats = [TASKS[t].category for t in chain]
+    if distinct and len(set(cats)) != len(cats):
+        return False
+    if not distinct and any(a == b for a, b in zip(cats, cats[1:], strict=False)):
+        return False
+    for task in chain:
+        if not is_possible(state, task):
+            return False
+        state = apply_task(state, task)
+    return True
+
+
+def _draw(rng: np.random.Generator, state: SymbolicState, length: int, distinct: bool) -> list[str]:
+    constraint = frozenset() if distinct else None
+    chain: list[str] = []
+    for remaining in range(length, 0, -1):
+        options = []
+        for task, nxt in possible_tasks(state):
+            cat = TASKS[task].category
+            if _allowed(cat, constraint, distinct):
+                new_c = _advance(cat, constraint, distinct)
+                options.append((task, nxt, new_c, count_chains(nxt, remaining - 1, distinct, new_c)))
+        weights = np.array([w for *_, w in options], dtype=np.int64)
+        r = int(rng.integers(weights.sum()))
+        k = int(np.searchsorted(np.cumsum(weights), r, side="right"))
+        task, state, constraint, _ = options[k]
+        chain.append(task)
+    return chain
+
+
+def sample_chain(
+    rng: np.random.Generator,
+    length: int = 5,
+    initial_state: SymbolicState | None = None,
+    exclude: Iterable[tuple[str, ...]] = frozenset(),
+    distinct_categories: bool | None = None,
+) -> tuple[SymbolicState, list[str]]:
+    """A start state (uniform over the 192 unless given) and a chain drawn uniformly among the
+    valid chains of `length` from it, avoiding the ordered compositions in `exclude`."""
+    if length < 1:
+        raise ValueError(f"Chain length must be at least 1, got {length}.")
+    distinct = length <= 5 if distinct_categories is None else bool(distinct_categories)
+    exclude = frozenset(tuple(c) for c in exclude)
+    state = sample_initial_state(rng) if initial_state is None else initial_state
+    total = count_chains(state, length, distinct, frozenset() if distinct else None)
+    if total == 0:
+        raise ValueError(
+            f"No valid chain of {length} tasks (distinct_categories={distinct}) starts from {state}; "
+            "use a shorter chain, another start state, or distinct_categories=False."
+        )
+    for _ in range(MAX_REDRAWS):
+        chain = _draw(rng, state, length, distinct)
+        if tuple(chain) not in exclude:
+            return state, chain
+    raise ValueError(
+        f"Every one of {MAX_REDRAWS} draws of a {length}-task chain from {state} was excluded "
+        f"(the state has {total} valid chains); the exclusion set covers (nearly) all of them."
+    )
+
+
+def sample_chains(
+    n: int,
+    seed: int,
+    length: int = 5,
+    exclude: Iterable[tuple[str, ...]] = frozenset(),
+    distinct_categories: bool | None = None,
+) -> list[tuple[SymbolicState, list[str]]]:
+    """`n` (start state, chain) pairs, deterministic for `seed`; start states spread evenly over
+    the 192 as in CALVIN's evaluation."""
+    rng = np.random.default_rng(seed)
+    exclude = frozenset(tuple(c) for c in exclude)
+    return [
+        sample_chain(rng, length, s, exclude, distinct_categories) for s in balanced_initial_states(n, rng)
+    ]
+
+
+def chain_instruction(chain: Sequence[str]) -> str:
+    """The whole chain as one instruction: the tasks' instructions joined by ", then "."""
+    return ", then ".join(TASKS[t].instruction for t in chain)
