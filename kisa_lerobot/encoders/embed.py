@@ -1,0 +1,99 @@
+"""Frame embeddings of a dataset's episodes, streamed one episode at a time through the cache.
+
+Memory stays flat in the number of episodes: each episode is decoded, encoded, cached and
+yielded before the next one is touched. Episodes already in the cache are not decoded at all
+(their length comes from the dataset's metadata), so a second pass costs only file reads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from kisa_lerobot.encoders.base import NonFiniteEmbeddingError, VisionEncoder
+from kisa_lerobot.encoders.cache import CacheKey, EmbeddingCache, dataset_fingerprint
+from kisa_lerobot.encoders.sampling import EmptyEpisodeError, FrameSampling
+
+
+def _episode_length(dataset, episode_index: int) -> int:
+    ep = dataset.meta.episodes[int(episode_index)]
+    return int(ep["dataset_to_index"]) - int(ep["dataset_from_index"])
+
+
+def embed_dataset_episodes(
+    dataset,
+    vision_encoder: VisionEncoder,
+    camera_key: str,
+    sampling: FrameSampling | None = None,
+    cache: EmbeddingCache | None = None,
+    episodes: list[int] | None = None,
+    batch_size: int = 64,
+    progress: bool = True,
+) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
+    """Yield `(episode_index, indices, embeddings)` per episode, in the order of `episodes`.
+
+    `indices`: int64 [T'] native frame indices that were encoded (see `FrameSampling`);
+    `embeddings`: float32 [T', dim]. `cache=None` disables caching.
+    """
+    from kisa_lerobot.data.dataset_io import camera_keys, iter_episodes
+
+    sampling = sampling or FrameSampling()
+    cams = camera_keys(dataset)
+    if camera_key not in cams:
+        raise KeyError(
+            f"camera {camera_key!r} is not in dataset {dataset.meta.repo_id}; available camera keys: {cams}"
+        )
+    total = int(dataset.meta.total_episodes)
+    wanted = list(range(total)) if episodes is None else [int(e) for e in episodes]
+    for e in wanted:
+        if not 0 <= e < total:
+            raise IndexError(f"episode {e} is not in {dataset.meta.repo_id} (episodes 0..{total - 1})")
+
+    fingerprint = dataset_fingerprint(dataset) if cache is not None else ""
+
+    def key(e: int) -> CacheKey:
+        return CacheKey(fingerprint, e, camera_key, vision_encoder.name, sampling.id)
+
+    plan: dict[int, np.ndarray] = {}
+    for e in wanted:
+        try:
+            plan[e] = sampling.sample_indices(_episode_length(dataset, e))
+        except EmptyEpisodeError as err:
+            raise EmptyEpisodeError(f"episode {e} of {dataset.meta.repo_id}: {err}") from None
+
+    # only existence is checked up front; hits are read one at a time so memory stays flat
+    in_cache = {e: cache is not None and cache.path(key(e)).is_file() for e in wanted}
+    misses = [e for e in wanted if not in_cache[e]]
+    decoded = iter_episodes(dataset, camera_key, None, misses) if misses else iter([])
+
+    bar = tqdm(wanted, desc=f"Embedding {camera_key}", unit="ep", disable=not progress, leave=False)
+    for e in bar:
+        indices = plan[e]
+        if in_cache[e]:
+            hit = cache.load(key(e))
+            if hit is None:
+                raise FileNotFoundError(f"cache file {cache.path(key(e))} disappeared while embedding")
+            if "indices" not in hit or not np.array_equal(hit["indices"].numpy(), indices):
+                raise ValueError(
+                    f"cached indices of episode {e} do not match the sampling {sampling.id}; "
+                    f"delete the cache folder {cache.root}"
+                )
+            yield e, indices, hit["embeddings"]
+            continue
+        ep = next(decoded)
+        if ep.episode_index != e or ep.frames is None:
+            raise RuntimeError(f"dataset reader returned episode {ep.episode_index}, expected {e}")
+        if ep.frames.shape[0] != indices[-1] + 1:
+            raise ValueError(
+                f"episode {e}: decoded {ep.frames.shape[0]} frames but metadata says {indices[-1] + 1}"
+            )
+        try:
+            emb = vision_encoder.encode_frames(ep.frames[indices], batch_size=batch_size)
+        except NonFiniteEmbeddingError as err:
+            raise NonFiniteEmbeddingError(f"episode {e} of {dataset.meta.repo_id}: {err}") from None
+        if cache is not None:
+            cache.save(key(e), {"embeddings": emb, "indices": torch.from_numpy(indices)})
+        yield e, indices, emb
