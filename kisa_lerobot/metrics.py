@@ -1,0 +1,158 @@
+"""Keyframe and skill metrics of the paper (Table 1 / Table 3), with the matching rules made explicit.
+
+Definitions (keyframes are frame indices where a subtask finishes; both lists include the final frame
+when the annotation ends there):
+
+- number error: ``|K_pred - K_gt| / K_gt``.
+- F1 at a tolerance: predicted and ground-truth keyframes are matched ONE-TO-ONE (each ground-truth
+  keyframe at most once; the official code lets one prediction match several) by a maximum-cardinality
+  assignment among pairs at distance <= tolerance, ties broken by the smallest total distance
+  (``scipy.optimize.linear_sum_assignment``). precision = matches / K_pred, recall = matches / K_gt.
+  Both lists empty -> 1.0; exactly one empty -> 0.0.
+- MAE: mean absolute frame distance of the one-to-one assignment of minimum total distance WITHOUT a
+  tolerance (the paper's MAE, 11.2 frames on a 100-frame timeline, is far beyond its +-2 window, so it
+  is not restricted to F1 matches). With unequal counts only ``min(K_pred, K_gt)`` pairs exist: the
+  surplus keyframes are charged by the number error and F1, not by MAE. No pair (one list empty) ->
+  NaN, which ``aggregate`` skips and counts; both empty -> 0.
+- top-1: fraction of frames whose predicted skill equals the ground truth (unknown = wrong).
+- The paper's protocol: every video resampled to 100 frames with its keyframes kept, i.e. frame ``k``
+  of ``T`` maps to ``round(k * 99 / (T - 1))``; tolerance +-2 on that timeline. Native-frame figures use
+  the same window scaled to the episode (``round(2 * (T - 1) / 99)``, at least 1) unless one is given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+PAPER_NUM_FRAMES = 100
+PAPER_TOLERANCE = 2
+
+
+def _kf(values) -> np.ndarray:
+    arr = np.asarray(values, dtype=np.int64).reshape(-1)
+    return arr
+
+
+def number_error(pred, gt) -> float:
+    pred, gt = _kf(pred), _kf(gt)
+    if gt.size == 0:
+        raise ValueError("number_error is undefined for an episode without ground-truth keyframes.")
+    return abs(pred.size - gt.size) / gt.size
+
+
+def match_keyframes(pred, gt, tolerance: float) -> np.ndarray:
+    """int64 [M, 2] of (pred position, gt position) pairs, one-to-one, all within ``tolerance``."""
+    pred, gt = _kf(pred), _kf(gt)
+    if pred.size == 0 or gt.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    dist = np.abs(pred[:, None] - gt[None, :]).astype(np.float64)
+    inside = dist <= tolerance
+    # A cost above any sum of in-window distances makes the assignment maximise the match count first.
+    big = (tolerance + 1.0) * (min(pred.size, gt.size) + 1)
+    rows, cols = linear_sum_assignment(np.where(inside, dist, big))
+    keep = inside[rows, cols]
+    return np.stack([rows[keep], cols[keep]], axis=1).astype(np.int64)
+
+
+def precision_recall_f1(pred, gt, tolerance: float) -> tuple[float, float, float]:
+    pred, gt = _kf(pred), _kf(gt)
+    if pred.size == 0 and gt.size == 0:
+        return 1.0, 1.0, 1.0
+    if pred.size == 0 or gt.size == 0:
+        return 0.0, 0.0, 0.0
+    m = len(match_keyframes(pred, gt, tolerance))
+    p, r = m / pred.size, m / gt.size
+    return p, r, (0.0 if m == 0 else 2 * p * r / (p + r))
+
+
+def mean_absolute_error(pred, gt) -> float:
+    pred, gt = _kf(pred), _kf(gt)
+    if pred.size == 0 and gt.size == 0:
+        return 0.0
+    if pred.size == 0 or gt.size == 0:
+        return float("nan")
+    dist = np.abs(pred[:, None] - gt[None, :]).astype(np.float64)
+    rows, cols = linear_sum_assignment(dist)
+    return float(dist[rows, cols].mean())
+
+
+def top1_accuracy(pred_skills, gt_skills) -> float:
+    pred, gt = np.asarray(pred_skills).reshape(-1), np.asarray(gt_skills).reshape(-1)
+    if pred.shape != gt.shape or gt.size == 0:
+        raise ValueError(f"top-1 needs one predicted skill per frame: got {pred.shape} vs {gt.shape}.")
+    return float(np.mean(pred == gt))
+
+
+def resample_keyframes(keyframes, length: int, num_frames: int = PAPER_NUM_FRAMES) -> np.ndarray:
+    """Native keyframes of a ``length``-frame episode on a ``num_frames`` timeline (paper protocol)."""
+    kf = _kf(keyframes)
+    if length < 1:
+        raise ValueError(f"length must be >= 1, got {length}.")
+    if length == 1:
+        return np.zeros_like(kf)
+    return np.rint(kf * (num_frames - 1) / (length - 1)).astype(np.int64)
+
+
+def native_tolerance(
+    length: int, tolerance: float = PAPER_TOLERANCE, num_frames: int = PAPER_NUM_FRAMES
+) -> int:
+    """The paper's window expressed in native frames of a ``length``-frame episode (>= 1)."""
+    return max(1, int(round(tolerance * (length - 1) / (num_frames - 1))))
+
+
+def episode_metrics(
+    pred_keyframes,
+    gt_keyframes,
+    length: int,
+    pred_skills=None,
+    gt_skills=None,
+    tolerance: float = PAPER_TOLERANCE,
+    num_frames: int = PAPER_NUM_FRAMES,
+    native_window: int | None = None,
+) -> dict[str, float]:
+    """All figures for one episode: ``*_100`` on the resampled timeline, ``*_native`` on frames."""
+    pred, gt = _kf(pred_keyframes), _kf(gt_keyframes)
+    pr, gr = resample_keyframes(pred, length, num_frames), resample_keyframes(gt, length, num_frames)
+    window = native_tolerance(length, tolerance, num_frames) if native_window is None else native_window
+    p100, r100, f100 = precision_recall_f1(pr, gr, tolerance)
+    pn, rn, fn = precision_recall_f1(pred, gt, window)
+    out = {
+        "number_error": number_error(pred, gt),
+        "precision_100": p100,
+        "recall_100": r100,
+        "f1_100": f100,
+        "mae_100": mean_absolute_error(pr, gr),
+        "precision_native": pn,
+        "recall_native": rn,
+        "f1_native": fn,
+        "mae_native": mean_absolute_error(pred, gt),
+    }
+    if pred_skills is not None and gt_skills is not None:
+        out["top1"] = top1_accuracy(pred_skills, gt_skills)
+    return out
+
+
+def aggregate(rows: Iterable[Mapping[str, float]]) -> dict[str, dict[str, float]]:
+    """Per metric: ``mean``, ``std`` (sample std, ddof=1; 0 for a single value) and ``n`` over the
+    finite values (episodes or seeds), plus ``missing`` = how many were NaN (e.g. MAE with no pair)."""
+    rows = list(rows)
+    keys = sorted({k for r in rows for k in r})
+    out = {}
+    for k in keys:
+        vals = np.array([r[k] for r in rows if k in r], dtype=np.float64)
+        finite = vals[np.isfinite(vals)]
+        out[k] = {
+            "mean": float(finite.mean()) if finite.size else float("nan"),
+            "std": float(finite.std(ddof=1)) if finite.size > 1 else 0.0,
+            "n": int(finite.size),
+            "missing": int(vals.size - finite.size),
+        }
+    return out
+
+
+def format_mean_std(stats: Mapping[str, float], scale: float = 1.0, digits: int = 1) -> str:
+    """``"85.2 ± 1.3"`` from an ``aggregate`` entry (``scale=100`` for percentages)."""
+    return f"{stats['mean'] * scale:.{digits}f} ± {stats['std'] * scale:.{digits}f}"

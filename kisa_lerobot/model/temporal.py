@@ -1,0 +1,249 @@
+"""The temporal enhancement module Phi: frozen frame features -> history-aware features in text space.
+
+KISA scores frame ``i`` against a skill text with ``cos(v_i, psi(l))`` where ``v_i = Phi(x_0..x_i)_i``.
+The paper's module is a Transformer encoder with a temporal positional encoding; ``v_i`` may depend on
+frames ``0..i`` only (annotation is causal: a keyframe is where a subtask *has* finished). The official
+code uses an unmasked encoder whose outputs see the future; here a causal attention mask gives all
+``v_i`` of an episode in ONE forward pass and makes the independence from later frames exact.
+
+The blocks are written out (pre-norm self-attention + feed-forward, as ``nn.TransformerEncoderLayer``
+with ``norm_first=True``) so that the forward pass can return each layer's keys and values: the
+losses re-encode thousands of spliced sequences ("this prefix of an episode, then these frames"), and
+with causal attention the prefix's keys and values are exactly those of the main pass, so only the
+appended frames need computing (``extend``). That is the same function as re-encoding the whole
+spliced sequence (a test checks it), at a fraction of the cost.
+
+The ``temporal=False`` variant is a per-frame MLP with the same input and output, used for the paper's
+"w/o temporal module" ablation (Table 3).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+from torch import Tensor, nn
+
+
+@dataclass
+class TemporalConfig:
+    """Sizes of the temporal module.
+
+    The default (2 layers, 4 heads, width 256, feed-forward 4x) is CPU-sized on purpose: this project
+    trains and annotates on a 2-core machine, where the paper's 6 layers x width 1024 (``paper()``)
+    costs ~40x the FLOPs per frame and needs far more than the few thousand training episodes we have
+    to be worth it. With width 256 a 100-frame episode is a few milliseconds on one core, so the
+    module stays well below the vision encoder's cost at annotation time.
+    """
+
+    input_dim: int
+    text_dim: int = 384
+    num_layers: int = 2
+    num_heads: int = 4
+    width: int = 256
+    dropout: float = 0.1
+    ff_mult: int = 4
+    temporal: bool = True
+    # Period base of the sinusoidal positional encoding (Vaswani et al.); positions are frame indices.
+    max_period: float = 10000.0
+
+    def __post_init__(self) -> None:
+        for name in ("input_dim", "text_dim", "width", "ff_mult", "num_heads"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"TemporalConfig.{name} must be positive, got {getattr(self, name)}.")
+        if self.temporal and self.num_layers <= 0:
+            raise ValueError("TemporalConfig.num_layers must be >= 1 for the temporal module.")
+        if self.width % self.num_heads:
+            raise ValueError(
+                f"TemporalConfig.width ({self.width}) must be divisible by num_heads ({self.num_heads})."
+            )
+        if self.width % 2:
+            raise ValueError(
+                f"TemporalConfig.width must be even for the sinusoidal encoding, got {self.width}."
+            )
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"TemporalConfig.dropout must be in [0, 1), got {self.dropout}.")
+
+    @classmethod
+    def paper(cls, input_dim: int, text_dim: int = 384) -> TemporalConfig:
+        """The paper's size: 6 layers, 8 heads, hidden 1024 (the feed-forward ratio is not given: 4x)."""
+        return cls(input_dim=input_dim, text_dim=text_dim, num_layers=6, num_heads=8, width=1024)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def sinusoidal_encoding(positions: Tensor, dim: int, max_period: float = 10000.0) -> Tensor:
+    """[..., dim] sin/cos encoding of integer positions; defined for any length (no learned table)."""
+    half = dim // 2
+    freqs = torch.exp(
+        -math.log(max_period) * torch.arange(half, dtype=torch.float32, device=positions.device) / half
+    )
+    angles = positions.to(torch.float32)[..., None] * freqs
+    return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
+
+
+def causal_mask(length: int, device: torch.device | None = None) -> Tensor:
+    """bool [T, T], True where attention is forbidden (key after query)."""
+    return torch.triu(torch.ones(length, length, dtype=torch.bool, device=device), diagonal=1)
+
+
+def check_padding_mask(padding_mask: Tensor, batch: int, length: int) -> Tensor:
+    """Validate a right-padded bool mask [B, T] (True = padding) and return per-episode lengths."""
+    if padding_mask.shape != (batch, length) or padding_mask.dtype != torch.bool:
+        raise ValueError(
+            f"padding_mask must be bool [{batch}, {length}] (True = padded frame), "
+            f"got {padding_mask.dtype} {tuple(padding_mask.shape)}."
+        )
+    lengths = (~padding_mask).sum(dim=1)
+    expected = torch.arange(length, device=padding_mask.device)[None, :] >= lengths[:, None]
+    if not torch.equal(expected, padding_mask):
+        raise ValueError(
+            "padding_mask must be right-padded (valid frames first, padding after them); "
+            "put each episode's frames at the start of its row."
+        )
+    if bool((lengths == 0).any()):
+        raise ValueError("padding_mask has an episode with no valid frame; drop empty episodes first.")
+    return lengths
+
+
+class CausalBlock(nn.Module):
+    """Pre-norm block: ``h + attn(LN(h))`` then ``h + FF(LN(h))``; attention is causal."""
+
+    def __init__(self, width: int, heads: int, ff_mult: int, dropout: float):
+        super().__init__()
+        self.heads = heads
+        self.norm1 = nn.LayerNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.out = nn.Linear(width, width)
+        self.norm2 = nn.LayerNorm(width)
+        self.ff = nn.Sequential(
+            nn.Linear(width, width * ff_mult),
+            nn.GELU(),
+            nn.Dropout(dropout),
+            nn.Linear(width * ff_mult, width),
+        )
+        self.drop = nn.Dropout(dropout)
+        self.attn_dropout = dropout
+
+    def _qkv(self, h: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        q, k, v = rearrange(
+            self.qkv(self.norm1(h)), "b t (three n d) -> three b n t d", three=3, n=self.heads
+        )
+        return q, k, v
+
+    def _finish(self, h: Tensor, attended: Tensor) -> Tensor:
+        h = h + self.drop(self.out(rearrange(attended, "b n t d -> b t (n d)")))
+        return h + self.drop(self.ff(self.norm2(h)))
+
+    def forward(self, h: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Full causal pass over [B, T, W]; also returns this layer's keys and values [B, H, T, d]."""
+        q, k, v = self._qkv(h)
+        p = self.attn_dropout if self.training else 0.0
+        attended = F.scaled_dot_product_attention(q, k, v, dropout_p=p, is_causal=True)
+        return self._finish(h, attended), k, v
+
+    def extend(
+        self, h: Tensor, past_k: Tensor, past_v: Tensor, past_valid: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Appended frames [M, n, W] attending to a cached prefix (keys/values [M, H, P, d], bool
+        ``past_valid`` [M, P]) and causally to each other; returns new hidden states and their k, v."""
+        q, k, v = self._qkv(h)
+        n = h.shape[1]
+        own = torch.ones(n, n, dtype=torch.bool, device=h.device).tril()
+        mask = torch.cat([past_valid[:, None, :].expand(-1, n, -1), own[None].expand(len(h), -1, -1)], dim=2)
+        p = self.attn_dropout if self.training else 0.0
+        attended = F.scaled_dot_product_attention(
+            q,
+            torch.cat([past_k, k], dim=2),
+            torch.cat([past_v, v], dim=2),
+            attn_mask=mask[:, None],
+            dropout_p=p,
+        )
+        return self._finish(h, attended), k, v
+
+
+@dataclass
+class PrefixCache:
+    """Per-layer keys and values of a full forward pass: ``keys[l]`` / ``values[l]`` [B, H, T, d]."""
+
+    keys: list[Tensor]
+    values: list[Tensor]
+
+
+class TemporalModule(nn.Module):
+    """``forward(x [B,T,Dv], padding_mask [B,T] | None) -> v [B,T,Dt]`` (not normalised).
+
+    Padding must be on the right. Because padded frames come after every valid frame, the causal mask
+    already hides them from every valid query, so valid outputs do not depend on padding at all (no key
+    padding mask is needed, which also avoids fully-masked rows); padded outputs are set to zero.
+    """
+
+    def __init__(self, config: TemporalConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.input_norm = nn.LayerNorm(c.input_dim)
+        self.input_proj = nn.Linear(c.input_dim, c.width)
+        if c.temporal:
+            self.blocks = nn.ModuleList(
+                CausalBlock(c.width, c.num_heads, c.ff_mult, c.dropout) for _ in range(c.num_layers)
+            )
+            self.mlp = None
+        else:
+            self.blocks = nn.ModuleList()
+            self.mlp = nn.Sequential(nn.GELU(), nn.Dropout(c.dropout), nn.Linear(c.width, c.width), nn.GELU())
+        self.output_norm = nn.LayerNorm(c.width)
+        self.output_proj = nn.Linear(c.width, c.text_dim)
+
+    def _check_input(self, x: Tensor) -> None:
+        if x.ndim != 3 or x.shape[-1] != self.config.input_dim:
+            raise ValueError(
+                f"TemporalModule expects frame embeddings [B, T, {self.config.input_dim}], got {tuple(x.shape)}; "
+                "check that the checkpoint matches the vision encoder."
+            )
+
+    def _embed(self, x: Tensor, positions: Tensor) -> Tensor:
+        h = self.input_proj(self.input_norm(x))
+        if self.mlp is not None:
+            return self.mlp(h)
+        return h + sinusoidal_encoding(positions, self.config.width, self.config.max_period).to(h.dtype)
+
+    def forward(self, x: Tensor, padding_mask: Tensor | None = None) -> Tensor:
+        return self.forward_with_cache(x, padding_mask)[0]
+
+    def forward_with_cache(self, x: Tensor, padding_mask: Tensor | None = None) -> tuple[Tensor, PrefixCache]:
+        """``forward`` plus every layer's keys and values, for ``extend``."""
+        self._check_input(x)
+        batch, length, _ = x.shape
+        if padding_mask is not None:
+            check_padding_mask(padding_mask, batch, length)
+        h = self._embed(x, torch.arange(length, device=x.device)[None])
+        cache = PrefixCache([], [])
+        for block in self.blocks:
+            h, k, v = block(h)
+            cache.keys.append(k)
+            cache.values.append(v)
+        out = self.output_proj(self.output_norm(h))
+        if padding_mask is not None:
+            out = out.masked_fill(padding_mask[..., None], 0.0)
+        return out, cache
+
+    def extend(self, cache: PrefixCache, rows: Tensor, prefix_lengths: Tensor, x_new: Tensor) -> Tensor:
+        """Outputs [M, n, Dt] for frames ``x_new`` [M, n, Dv] appended after the first
+        ``prefix_lengths[j]`` frames of batch row ``rows[j]`` of the pass that built ``cache``; the
+        appended frames sit at positions ``prefix_lengths[j] + 0..n-1``. Equal (up to float rounding)
+        to ``forward`` on the spliced sequence; outputs after a sequence's true end are don't-care."""
+        self._check_input(x_new)
+        n = x_new.shape[1]
+        positions = prefix_lengths[:, None] + torch.arange(n, device=x_new.device)[None]
+        h = self._embed(x_new, positions)
+        if self.blocks:
+            total = cache.keys[0].shape[2]
+            past_valid = torch.arange(total, device=x_new.device)[None] < prefix_lengths[:, None]
+            for block, k, v in zip(self.blocks, cache.keys, cache.values, strict=True):
+                h, _, _ = block.extend(h, k[rows], v[rows], past_valid)
+        return self.output_proj(self.output_norm(h))

@@ -1,0 +1,75 @@
+"""Exact metric values on hand-made keyframe lists, including unequal counts."""
+
+import math
+
+import numpy as np
+import pytest
+
+from kisa_lerobot.metrics import (
+    aggregate,
+    episode_metrics,
+    format_mean_std,
+    match_keyframes,
+    mean_absolute_error,
+    native_tolerance,
+    number_error,
+    precision_recall_f1,
+    resample_keyframes,
+    top1_accuracy,
+)
+
+
+def test_unequal_counts_one_to_one():
+    gt, pred = [10, 20, 30, 99], [11, 19, 21, 60, 99]
+    assert number_error(pred, gt) == 0.25
+    # 19 and 21 both lie within 2 of 20, but 20 may be matched once: 3 matches, not 4.
+    p, r, f1 = precision_recall_f1(pred, gt, tolerance=2)
+    assert (p, r) == (3 / 5, 3 / 4)
+    assert f1 == pytest.approx(2 / 3)
+    # MAE: best one-to-one assignment of the 4 gt keyframes: 10-11, 20-19, 30-21, 99-99 -> 11 / 4.
+    assert mean_absolute_error(pred, gt) == 2.75
+
+
+def test_matching_maximises_the_number_of_matches():
+    # Greedy nearest-first would pair 12 with 11 and leave 9 unmatched; the assignment finds 2 matches.
+    pairs = match_keyframes([9, 12], [11, 14], tolerance=2)
+    assert sorted(map(tuple, pairs.tolist())) == [(0, 0), (1, 1)]
+    assert precision_recall_f1([9, 12], [11, 14], 2) == (1.0, 1.0, 1.0)
+    assert precision_recall_f1([5], [11, 14], 2) == (0.0, 0.0, 0.0)
+
+
+def test_empty_lists():
+    assert precision_recall_f1([], [], 2) == (1.0, 1.0, 1.0)
+    assert precision_recall_f1([], [3], 2) == (0.0, 0.0, 0.0)
+    assert math.isnan(mean_absolute_error([], [3]))
+    assert mean_absolute_error([], []) == 0.0
+    assert number_error([], [3, 7]) == 1.0
+    with pytest.raises(ValueError, match="ground-truth"):
+        number_error([1], [])
+
+
+def test_paper_protocol_resampling_and_native_window():
+    assert resample_keyframes([61, 152, 300], length=301).tolist() == [20, 50, 99]
+    assert native_tolerance(301) == 6
+    m = episode_metrics(
+        [58, 160, 300], [61, 152, 300], length=301, pred_skills=[0, 1, 1], gt_skills=[0, 1, 2]
+    )
+    # On 100 frames: pred -> [19, 53, 99], gt -> [20, 50, 99]: 2 matches within +-2.
+    assert resample_keyframes([58, 160, 300], 301).tolist() == [19, 53, 99]
+    assert m["f1_100"] == pytest.approx(2 / 3)
+    assert m["mae_100"] == pytest.approx((1 + 3 + 0) / 3)
+    # Native: window 6 frames: 58-61 (3) matched, 160-152 (8) not.
+    assert m["f1_native"] == pytest.approx(2 / 3)
+    assert m["mae_native"] == pytest.approx((3 + 8 + 0) / 3)
+    assert m["number_error"] == 0.0
+    assert m["top1"] == pytest.approx(2 / 3)
+
+
+def test_top1_and_aggregate():
+    assert top1_accuracy(np.array([0, 0, -1, 2]), np.array([0, 1, 2, 2])) == 0.5
+    with pytest.raises(ValueError, match="one predicted skill per frame"):
+        top1_accuracy([0, 1], [0])
+    agg = aggregate([{"a": 1.0, "b": float("nan")}, {"a": 3.0, "b": 2.0}])
+    assert agg["a"] == {"mean": 2.0, "std": pytest.approx(math.sqrt(2)), "n": 2, "missing": 0}
+    assert agg["b"] == {"mean": 2.0, "std": 0.0, "n": 1, "missing": 1}
+    assert format_mean_std(agg["a"], scale=100, digits=1) == "200.0 ± 141.4"
