@@ -1,0 +1,69 @@
+"""Rollout-time history window, so ``select_action`` feeds the model what training fed it.
+
+Training samples a window of the last ``T`` frames through LeRobot's ``delta_timestamps``
+(frames before the episode start are padded and masked). At rollout the policy sees one frame
+per call, so this buffer keeps, per environment row, the last ``T`` (normalised) states, the
+actions the policy emitted, optional per-step extras (LISA's skill), and a step counter. A row
+restarts when the batch size changes, on ``reset()``, or when that row's instruction changes
+(the CALVIN protocol issues the next instruction of a chain without resetting the env).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class RolloutHistory:
+    def __init__(self, context_length: int):
+        self.context_length = context_length
+        self.reset()
+
+    def reset(self) -> None:
+        self.states: torch.Tensor | None = None  # [B, T, S]
+        self.actions: torch.Tensor | None = None  # [B, T, A]
+        self.valid: torch.Tensor | None = None  # [B, T] bool
+        self.steps: torch.Tensor | None = None  # [B] steps taken since the row restarted
+        self.tasks: list[str] | None = None
+        self.extras: dict[str, torch.Tensor] = {}  # name -> [B, T, ...]
+
+    def push(self, state: torch.Tensor, tasks: list[str], action_dim: int) -> torch.Tensor:
+        """Append the current state [B, S]; returns a bool [B] of rows that just restarted."""
+        b = state.shape[0]
+        t = self.context_length
+        if self.states is None or self.states.shape[0] != b:
+            self.states = state.new_zeros(b, t, state.shape[-1])
+            self.actions = state.new_zeros(b, t, action_dim)
+            self.valid = torch.zeros(b, t, dtype=torch.bool, device=state.device)
+            self.steps = torch.zeros(b, dtype=torch.long, device=state.device)
+            self.tasks = list(tasks)
+            self.extras = {}
+            restarted = torch.ones(b, dtype=torch.bool, device=state.device)
+        else:
+            restarted = torch.tensor(
+                [a != c for a, c in zip(tasks, self.tasks, strict=True)], device=state.device
+            )
+            self.tasks = list(tasks)
+            if restarted.any():
+                self.valid[restarted] = False
+                self.steps[restarted] = 0
+        self.states = torch.roll(self.states, -1, dims=1)
+        self.actions = torch.roll(self.actions, -1, dims=1)
+        self.valid = torch.roll(self.valid, -1, dims=1)
+        self.states[:, -1] = state
+        self.actions[:, -1] = 0.0
+        self.valid[:, -1] = True
+        for name, value in self.extras.items():
+            self.extras[name] = torch.roll(value, -1, dims=1)
+        return restarted
+
+    def set_extra(self, name: str, value: torch.Tensor) -> None:
+        """Store the current step's value [B, ...] of a per-step extra (e.g. the active skill)."""
+        b, t = value.shape[0], self.context_length
+        if name not in self.extras or self.extras[name].shape[0] != b:
+            self.extras[name] = value.new_zeros((b, t, *value.shape[1:]))
+        self.extras[name][:, -1] = value
+
+    def record_action(self, action: torch.Tensor) -> None:
+        """Store the action [B, A] chosen for the current state and advance the step counters."""
+        self.actions[:, -1] = action
+        self.steps += 1

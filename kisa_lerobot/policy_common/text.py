@@ -1,0 +1,111 @@
+"""Frozen MiniLM instruction embeddings for the policies, cached per string.
+
+Why a cache: the training set has a handful of distinct instructions but every batch repeats
+them, so each string is embedded once per process. The encoder is deliberately not an
+``nn.Module`` attribute of the policy: it is frozen, shipped by a PyPI wheel, and must not be
+written into (or expected from) the policy's ``model.safetensors``.
+
+Two views are offered: the pooled, unit-norm sentence embedding (LCBC's conditioning, the same
+vector as ``kisa_lerobot.encoders.minilm.MiniLMEncoder.encode_texts``) and the per-token hidden
+states (LISA's skill predictor attends over instruction tokens).
+"""
+
+from __future__ import annotations
+
+import threading
+from functools import lru_cache
+
+import torch
+
+from kisa_lerobot.encoders import make_text_encoder
+from kisa_lerobot.encoders.minilm import FEATURE_DIM, MiniLMEncoder
+
+TEXT_DIM = FEATURE_DIM
+SUPPORTED_ENCODERS = ("minilm",)
+
+
+class InstructionEmbedder:
+    """Embeds instruction strings with a frozen MiniLM; results are cached per string on CPU."""
+
+    def __init__(self, name: str = "minilm", max_tokens: int = 32):
+        if name not in SUPPORTED_ENCODERS:
+            raise ValueError(
+                f"Unknown text encoder {name!r} for the policy; supported: {SUPPORTED_ENCODERS}. "
+                "Set --policy.text_encoder=minilm."
+            )
+        self.name = name
+        self.max_tokens = max_tokens
+        self.dim = TEXT_DIM
+        self._encoder: MiniLMEncoder | None = None
+        self._pooled: dict[str, torch.Tensor] = {}
+        self._tokens: dict[str, torch.Tensor] = {}
+        self._lock = threading.Lock()
+
+    @property
+    def encoder(self) -> MiniLMEncoder:
+        if self._encoder is None:
+            self._encoder = _load_minilm()
+        return self._encoder
+
+    @staticmethod
+    def _check(texts) -> list[str]:
+        if isinstance(texts, str):
+            texts = [texts]
+        texts = list(texts)
+        bad = [t for t in texts if not isinstance(t, str) or not t.strip()]
+        if bad:
+            raise ValueError(
+                f"The policy needs a non-empty instruction string per sample (batch key 'task'); got {bad[:3]!r}."
+            )
+        return texts
+
+    def pooled(self, texts, device: torch.device | str = "cpu") -> torch.Tensor:
+        """[B, 384] unit-norm sentence embeddings."""
+        texts = self._check(texts)
+        with self._lock:
+            missing = sorted({t for t in texts if t not in self._pooled})
+            if missing:
+                for t, e in zip(missing, self.encoder.encode_texts(missing), strict=True):
+                    self._pooled[t] = e
+        return torch.stack([self._pooled[t] for t in texts]).to(device)
+
+    def tokens(self, texts, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-token hidden states [B, L, 384] and a validity mask [B, L] (True = real token)."""
+        texts = self._check(texts)
+        with self._lock:
+            missing = sorted({t for t in texts if t not in self._tokens})
+            if missing:
+                enc = self.encoder
+                tok = enc.tokenizer(
+                    missing, padding=True, truncation=True, max_length=self.max_tokens, return_tensors="pt"
+                ).to(enc.device)
+                with torch.no_grad():
+                    hidden = enc.model(**tok).last_hidden_state.float().cpu()
+                lengths = tok["attention_mask"].sum(1).cpu()
+                for t, h, n in zip(missing, hidden, lengths, strict=True):
+                    self._tokens[t] = h[: int(n)].clone()
+        seqs = [self._tokens[t] for t in texts]
+        length = max(s.shape[0] for s in seqs)
+        out = torch.zeros(len(seqs), length, self.dim)
+        mask = torch.zeros(len(seqs), length, dtype=torch.bool)
+        for i, s in enumerate(seqs):
+            out[i, : s.shape[0]] = s
+            mask[i, : s.shape[0]] = True
+        return out.to(device), mask.to(device)
+
+
+@lru_cache(maxsize=1)
+def _load_minilm() -> MiniLMEncoder:
+    """One MiniLM per process (its first load costs seconds; every policy instance shares it)."""
+    encoder = make_text_encoder("minilm", device="cpu")
+    if not isinstance(encoder, MiniLMEncoder):  # the token view below needs its tokenizer and BERT
+        raise TypeError(
+            f"make_text_encoder('minilm') returned {type(encoder).__name__}, expected MiniLMEncoder"
+        )
+    return encoder
+
+
+@lru_cache(maxsize=4)
+def get_instruction_embedder(name: str = "minilm", max_tokens: int = 32) -> InstructionEmbedder:
+    """Process-wide embedder, so the per-string cache is shared by policies built in one process."""
+    return InstructionEmbedder(name=name, max_tokens=max_tokens)

@@ -1,0 +1,86 @@
+"""The decision-transformer backbone shared by LCBC and LISA's low level.
+
+Tokens: ``P`` conditioning prefix tokens (instruction or skill), then the interleaved window
+``s_1, a_1, s_2, a_2, ..., s_T`` (the last action is what we predict, so it is not a token).
+A causal mask makes the prediction read at ``s_i`` depend on the prefix, states ``<= i`` and
+actions ``< i`` only, so one pass trains every position of the window and a rollout can feed the
+same window it was trained on. Padded history (before the episode start) is masked as keys; the
+prefix is never padded, so every query has at least one visible key (no NaN rows).
+"""
+
+from __future__ import annotations
+
+import torch
+from einops import rearrange
+from torch import nn
+
+
+def causal_encoder(d_model: int, n_heads: int, n_layers: int, dropout: float) -> nn.TransformerEncoder:
+    """Pre-norm GELU transformer encoder (masking is supplied per call)."""
+    layer = nn.TransformerEncoderLayer(
+        d_model=d_model,
+        nhead=n_heads,
+        dim_feedforward=4 * d_model,
+        dropout=dropout,
+        activation="gelu",
+        batch_first=True,
+        norm_first=True,
+    )
+    return nn.TransformerEncoder(layer, num_layers=n_layers, enable_nested_tensor=False)
+
+
+class DecisionTransformer(nn.Module):
+    """Causal transformer over (state, action) tokens that predicts the action at each state token."""
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        context_length: int,
+        d_model: int = 128,
+        n_heads: int = 4,
+        n_layers: int = 2,
+        dropout: float = 0.1,
+    ):
+        super().__init__()
+        self.context_length = context_length
+        self.embed_state = nn.Linear(state_dim, d_model)
+        self.embed_action = nn.Linear(action_dim, d_model)
+        self.embed_position = nn.Embedding(context_length, d_model)
+        self.embed_type = nn.Embedding(3, d_model)  # 0 prefix, 1 state, 2 action
+        self.input_norm = nn.LayerNorm(d_model)
+        self.dropout = nn.Dropout(dropout)
+        self.encoder = causal_encoder(d_model, n_heads, n_layers, dropout)
+        self.output_norm = nn.LayerNorm(d_model)
+        self.head = nn.Linear(d_model, action_dim)
+
+    def forward(
+        self,
+        states: torch.Tensor,
+        actions: torch.Tensor,
+        prefix: torch.Tensor,
+        valid: torch.Tensor,
+        state_condition: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """states [B,T,S], actions [B,T,A] (the last one is ignored), prefix [B,P,d], valid [B,T] bool,
+        state_condition [B,T,d] added to the state tokens (LISA's per-step skill). Returns [B,T,A]."""
+        b, t, _ = states.shape
+        if t > self.context_length:
+            raise ValueError(f"window of {t} steps exceeds context_length={self.context_length}")
+        p = prefix.shape[1]
+        pos = self.embed_position(torch.arange(t, device=states.device))[None]
+        s_tok = self.embed_state(states) + pos + self.embed_type.weight[1]
+        if state_condition is not None:
+            s_tok = s_tok + state_condition
+        a_tok = self.embed_action(actions) + pos + self.embed_type.weight[2]
+        window = rearrange(torch.stack([s_tok, a_tok], dim=2), "b t two d -> b (t two) d")[:, :-1]
+        tokens = torch.cat([prefix + self.embed_type.weight[0], window], dim=1)
+        tokens = self.dropout(self.input_norm(tokens))
+
+        n = tokens.shape[1]
+        causal = torch.triu(torch.ones(n, n, dtype=torch.bool, device=states.device), diagonal=1)
+        window_valid = rearrange(torch.stack([valid, valid], dim=2), "b t two -> b (t two)")[:, :-1]
+        key_pad = torch.cat([torch.zeros(b, p, dtype=torch.bool, device=states.device), ~window_valid], dim=1)
+        hidden = self.encoder(tokens, mask=causal, src_key_padding_mask=key_pad)
+        state_hidden = hidden[:, p::2]  # positions p, p+2, ... are the state tokens
+        return self.head(self.output_norm(state_hidden))

@@ -1,0 +1,119 @@
+"""Configuration of LISA (learning interpretable skill abstractions), paper Table 10.
+
+Two levels. The skill predictor (1-layer transformer over the instruction's MiniLM tokens and
+the state history) picks a skill every ``horizon`` = H steps; the low level (1-layer decision
+transformer over (state, action) tokens) acts given that skill.
+
+``skill_source`` selects where the skills come from:
+
+- ``vq`` (LISA): unsupervised; the predictor's output is quantised by a 20-code VQ codebook
+  (dim 16, EMA 0.99, commitment 0.25, k-means init) and trained end to end with
+  loss = BC + VQ commitment (the 0.25 weight is the commitment weight).
+- ``annotations`` (LISA + KISA / ground truth): the dataset's per-frame ``skill_index`` column
+  names the skill; the predictor learns it by cross-entropy, the low level learns actions given
+  the annotated skill (teacher forcing), decoupled (paper eq. 19). ``num_skills`` and the skill
+  library's hash are read from the dataset's ``meta/skills.json`` and stored here, so they
+  survive save / reload / resume.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamConfig
+
+from kisa_lerobot.policy_common.features import action_dim, state_keys
+
+SKILL_SOURCES = ("vq", "annotations")
+
+
+@PreTrainedConfig.register_subclass("lisa")
+@dataclass
+class LISAConfig(PreTrainedConfig):
+    skill_source: str = "vq"
+    """'vq' (skill discovery) or 'annotations' (the dataset's skill_index column)."""
+    horizon: int = 10
+    """H: the skill predictor chooses a new skill every H steps."""
+    context_length: int = 10
+    """Frames of history seen by both levels (the current frame included)."""
+    d_model: int = 128
+    n_heads: int = 4
+    policy_layers: int = 1
+    skill_predictor_layers: int = 1
+    dropout: float = 0.1
+    text_encoder: str = "minilm"
+    max_instruction_tokens: int = 32
+
+    num_codes: int = 20
+    code_dim: int = 16
+    vq_decay: float = 0.99
+    vq_commitment: float = 0.25
+    vq_kmeans_init: bool = True
+    vq_dead_code_ratio: float = 0.1
+    """Codes whose EMA cluster size falls below this fraction of the mean are re-seeded from the batch
+    (0 = never). Not in the paper's table; vector-quantize-pytorch's standard remedy against codebook
+    collapse (on the toy problem of tests/policies it keeps distinct behaviours on distinct codes)."""
+
+    num_skills: int | None = None
+    """Size of the skill library (annotations mode); filled from meta/skills.json at training time."""
+    skill_names: list[str] | None = None
+    skill_library_sha256: str | None = None
+    fps: float | None = None
+    """Dataset frame rate, to align training decision points with the rollout's every-H-steps schedule."""
+
+    optimizer_lr: float = 1e-4
+    """Low-level policy learning rate."""
+    skill_predictor_lr: float = 1e-5
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ENV": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.skill_source not in SKILL_SOURCES:
+            raise ValueError(
+                f"--policy.skill_source={self.skill_source!r} is not one of {SKILL_SOURCES}: "
+                "use 'vq' for skill discovery or 'annotations' for a KISA / ground-truth annotated dataset."
+            )
+        if self.horizon < 1 or self.context_length < 1:
+            raise ValueError(
+                f"horizon ({self.horizon}) and context_length ({self.context_length}) must be >= 1"
+            )
+        if self.d_model % self.n_heads:
+            raise ValueError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.context_length, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(1 - self.context_length, 1))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        """Adam at the policy lr; the skill predictor's own lr comes from ``get_optim_params`` groups."""
+        return AdamConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        state_keys(self)
+        action_dim(self)

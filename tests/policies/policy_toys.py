@@ -1,0 +1,75 @@
+"""Synthetic batches for the LISA learning tests (no dataset needed: the behaviours are defined here).
+
+Shapes match Playtable (state 8, scene 24, action 7). Batches are the post-preprocessor format
+``forward`` receives: windows [B, T, D], ``task`` as list[str], ``timestamp`` for the decision phase.
+"""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+INSTRUCTIONS = ("open the drawer", "push the red block to the left", "turn on the led", "lift the blue block")
+
+
+def features_config(config):
+    config.input_features = {
+        "observation.state": PolicyFeature(FeatureType.STATE, (8,)),
+        "observation.environment_state": PolicyFeature(FeatureType.ENV, (24,)),
+    }
+    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+    return config
+
+
+def behaviour_actions(kind: torch.Tensor, t: int, g: torch.Generator) -> torch.Tensor:
+    """Behaviour k moves along its own axis (k % 3) with sign and gripper set by k: 4 distinct actions."""
+    b = kind.shape[0]
+    act = torch.zeros(b, t, 7)
+    axis = kind % 3
+    sign = torch.where(kind < 3, 1.0, -1.0)
+    act[torch.arange(b), :, axis] = sign[:, None]
+    act[..., :3] += 0.05 * torch.randn(b, t, 3, generator=g)
+    act[..., 6] = torch.where(kind % 2 == 0, 1.0, -1.0)[:, None]
+    return act
+
+
+def instruction_batch(b: int, t: int, g: torch.Generator) -> tuple[dict, torch.Tensor]:
+    """The instruction alone decides the behaviour; states are noise (VQ toy)."""
+    kind = torch.randint(0, len(INSTRUCTIONS), (b,), generator=g)
+    batch = {
+        "observation.state": 0.3 * torch.randn(b, t, 8, generator=g),
+        "observation.environment_state": 0.3 * torch.randn(b, t, 24, generator=g),
+        "action": behaviour_actions(kind, t, g),
+        "task": [INSTRUCTIONS[i] for i in kind],
+    }
+    return batch, kind
+
+
+CHAINS = ((0, 1), (1, 2), (2, 3), (3, 0))
+"""Four two-step chains: each skill is first in one chain and second in another."""
+
+
+def chain_batch(b: int, t: int, g: torch.Generator) -> tuple[dict, torch.Tensor]:
+    """Instruction "A, then B" from ``CHAINS``; state[0] is +1 until the first subtask is done, then -1
+    (like a drawer-open flag). Current skill = A before the switch, B after: neither the instruction
+    nor the state alone decides it (skill predictor toy). The switch may fall inside the window."""
+    chain = torch.randint(0, len(CHAINS), (b,), generator=g)
+    first = torch.tensor([CHAINS[c][0] for c in chain])
+    second = torch.tensor([CHAINS[c][1] for c in chain])
+    switch = torch.randint(-t, t, (b,), generator=g)  # window position where the flag flips
+    done = torch.arange(t)[None] >= switch[:, None]  # [B, T]
+    skill = torch.where(done, second[:, None], first[:, None])
+    state = 0.1 * torch.randn(b, t, 8, generator=g)
+    state[..., 0] = torch.where(done, -1.0, 1.0)
+    batch = {
+        "observation.state": state,
+        "observation.environment_state": 0.1 * torch.randn(b, t, 24, generator=g),
+        "action": behaviour_actions(skill[:, -1], t, g),
+        "task": [
+            f"{INSTRUCTIONS[i]}, then {INSTRUCTIONS[j]}"
+            for i, j in zip(first.tolist(), second.tolist(), strict=True)
+        ],
+        "skill_index": skill,
+        "timestamp": torch.zeros(b),  # frame 0 mod H: the decision is at the last window position
+    }
+    return batch, skill[:, -1]
