@@ -1,0 +1,86 @@
+"""The scripted experts on real physics, judged by the task oracle: every CALVIN category succeeds
+from valid start states, and an expert does its task and no other."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kisa_lerobot.sim.playtable.experts import make_expert, run_expert, sample_trial
+from kisa_lerobot.sim.playtable.scene import SceneVariation
+from kisa_lerobot.sim.playtable.tasks import CATEGORIES, TASKS, completed_tasks
+
+
+def _trial(env, category, seed):
+    rng = np.random.default_rng(seed)
+    state, prereq, task = sample_trial(category, rng)
+    env.reset(seed=seed, options={"initial_state": state, "tasks": prereq + [task]})
+    for t in prereq:
+        ok, _ = run_expert(env, t, rng)
+        assert ok, f"prerequisite {t} of {task} failed (seed {seed})"
+    start = env.scene_info()
+    ok, steps = run_expert(env, task, rng)
+    return task, ok, steps, completed_tasks(start, env.scene_info())
+
+
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_expert_category_succeeds(physics_env, category):
+    for seed in (0, 1):
+        task, ok, steps, done = _trial(physics_env, category, 1000 * CATEGORIES.index(category) + seed)
+        assert ok, f"expert {task} failed (seed {seed})"
+        assert steps <= 180, f"{task} took {steps} steps, over CALVIN's 360-step budget at 30 Hz"
+        assert done == [task], f"{task} also did {done}"
+
+
+def test_experts_work_under_scene_variation():
+    from kisa_lerobot.sim.playtable.env import PlaytableEnv
+
+    env = PlaytableEnv(render=False, variation=SceneVariation(enabled=True))
+    for i, category in enumerate(("lift_slider", "rotate_push_block", "stack", "push_into_drawer")):
+        task, ok, _, _ = _trial(env, category, 77 + i)
+        assert ok, f"expert {task} failed under scene variation"
+    env.close()
+
+
+def test_expert_demos_differ_between_seeds(physics_env):
+    from kisa_lerobot.sim.playtable.state import SymbolicState
+
+    st = SymbolicState(red_block="table", blue_block="table", pink_block="slider_left")
+    traces = []
+    for seed in (0, 1):
+        physics_env.reset(seed=5, options={"initial_state": st, "tasks": ["lift_red_block_table"]})
+        acts: list[np.ndarray] = []
+        run_expert(
+            physics_env,
+            "lift_red_block_table",
+            np.random.default_rng(seed),
+            on_step=lambda a, i, acts=acts: acts.append(a),
+        )
+        traces.append(np.array(acts))
+    n = min(len(t) for t in traces)
+    assert not np.allclose(traces[0][:n], traces[1][:n])
+
+
+def test_make_expert_rejects_unknown_task(rng):
+    with pytest.raises(KeyError, match="open_the_drawer"):
+        make_expert("open_the_drawer", rng)
+    assert len(TASKS) == 34
+
+
+def test_experts_chain_through_sampled_chains(physics_env):
+    """Experts started wherever the previous one was cut off (the step the oracle fired), through
+    CALVIN-style chains of 5: the average completed length must stay near 5 (measured 4.8 over 40
+    chains; see benchmarks/bench_playtable.py)."""
+    from kisa_lerobot.sim.playtable.chains import sample_chains
+
+    rng = np.random.default_rng(0)
+    lengths = []
+    for i, (state, chain) in enumerate(sample_chains(6, seed=0)):
+        physics_env.reset(seed=i, options={"initial_state": state, "tasks": chain})
+        done = 0
+        for task in chain:
+            if not run_expert(physics_env, task, rng)[0]:
+                break
+            done += 1
+        lengths.append(done)
+    assert np.mean(lengths) >= 4.0, lengths
