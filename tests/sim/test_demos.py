@@ -128,3 +128,19 @@ def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypa
 def episode_range(ds, ep: int) -> tuple[int, int]:
     row = ds.meta.episodes[ep]
     return int(row["dataset_from_index"]), int(row["dataset_to_index"])
+
+
+def test_two_workers_give_the_same_episodes(tmp_path):
+    """Shards generated in parallel worker processes hold exactly the episodes their seeds define."""
+    cfg = small_config(tmp_path, test_episodes=0, workers=2, contact_sheet=False, max_tasks=2)
+    paths = generate_demos(cfg)
+    summaries = json.loads((paths["train"] / demos.EPISODES_META_FILE).read_text())
+    from kisa_lerobot.sim.playtable.env import PlaytableEnv
+
+    env = PlaytableEnv(static_size=48, gripper_camera=False)
+    try:
+        for ep, s in enumerate(summaries):
+            direct = generate_with_retries(env, cfg, "train", ep)
+            assert (s["tasks"], s["keyframes"], s["seed"]) == (direct.tasks, direct.keyframes, direct.seed)
+    finally:
+        env.close()

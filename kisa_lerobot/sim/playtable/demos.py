@@ -214,7 +214,7 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path) -> N
                 if rec.gripper is not None:
                     frame[GRIPPER_KEY] = rec.gripper[t]
                 ds.add_frame(frame)
-            ds.save_episode()
+            ds.save_episode(parallel_encoding=False)  # shards already run one per core
         ds.finalize()
         (tmp / "dataset" / EPISODES_META_FILE).write_text(
             json.dumps([r.summary() for r in records], indent=1), encoding="utf-8"
