@@ -32,6 +32,7 @@ STATIC_KEY = "observation.images.static"
 GRIPPER_KEY = "observation.images.gripper"
 SPLIT_IDS = {"train": 0, "test": 1}
 EPISODES_META_FILE = "meta/playtable_episodes.json"
+VIDEO_PRESET = 12  # libsvtav1 speed preset: 12 encodes ~20% faster than LeRobot's default at 128 px
 
 
 @dataclass
@@ -186,6 +187,7 @@ def dataset_features(cfg: DemoConfig) -> dict:
 
 
 def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path) -> None:
+    from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from kisa_lerobot.sim.playtable.chains import chain_instruction
@@ -200,6 +202,9 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path) -> N
             root=tmp / "dataset",
             robot_type="playtable_hand",
             use_videos=True,
+            # frames go straight into the encoder (no PNG round trip); SVT-AV1's fastest presets
+            rgb_encoder=RGBEncoderConfig(preset=VIDEO_PRESET),
+            streaming_encoding=True,
         )
         for rec in records:
             task = chain_instruction(rec.tasks)
