@@ -11,14 +11,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamConfig
 
-from kisa_lerobot.policy_common.features import action_dim, state_keys
+from kisa_lerobot.policy_common.config import HistoryWindowConfig
 
 
 @PreTrainedConfig.register_subclass("lcbc")
 @dataclass
-class LCBCConfig(PreTrainedConfig):
+class LCBCConfig(HistoryWindowConfig, PreTrainedConfig):
     context_length: int = 10
     """Frames of (state, action) history the transformer sees (the current frame included)."""
     d_model: int = 128
@@ -43,33 +42,4 @@ class LCBCConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.context_length < 1:
-            raise ValueError(f"context_length must be >= 1, got {self.context_length}")
-        if self.d_model % self.n_heads:
-            raise ValueError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
-
-    @property
-    def observation_delta_indices(self) -> list[int]:
-        return list(range(1 - self.context_length, 1))
-
-    @property
-    def action_delta_indices(self) -> list[int]:
-        return list(range(1 - self.context_length, 1))
-
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
-
-    def get_optimizer_preset(self) -> AdamConfig:
-        return AdamConfig(
-            lr=self.optimizer_lr,
-            weight_decay=self.optimizer_weight_decay,
-            grad_clip_norm=self.optimizer_grad_clip_norm,
-        )
-
-    def get_scheduler_preset(self) -> None:
-        return None
-
-    def validate_features(self) -> None:
-        state_keys(self)
-        action_dim(self)
+        self.check_sizes()

@@ -21,16 +21,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
-from lerobot.optim import AdamConfig
 
-from kisa_lerobot.policy_common.features import action_dim, state_keys
+from kisa_lerobot.policy_common.config import HistoryWindowConfig
 
 SKILL_SOURCES = ("vq", "annotations")
 
 
 @PreTrainedConfig.register_subclass("lisa")
 @dataclass
-class LISAConfig(PreTrainedConfig):
+class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     skill_source: str = "vq"
     """'vq' (skill discovery) or 'annotations' (the dataset's skill_index column)."""
     horizon: int = 10
@@ -84,36 +83,6 @@ class LISAConfig(PreTrainedConfig):
                 f"--policy.skill_source={self.skill_source!r} is not one of {SKILL_SOURCES}: "
                 "use 'vq' for skill discovery or 'annotations' for a KISA / ground-truth annotated dataset."
             )
-        if self.horizon < 1 or self.context_length < 1:
-            raise ValueError(
-                f"horizon ({self.horizon}) and context_length ({self.context_length}) must be >= 1"
-            )
-        if self.d_model % self.n_heads:
-            raise ValueError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
-
-    @property
-    def observation_delta_indices(self) -> list[int]:
-        return list(range(1 - self.context_length, 1))
-
-    @property
-    def action_delta_indices(self) -> list[int]:
-        return list(range(1 - self.context_length, 1))
-
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
-
-    def get_optimizer_preset(self) -> AdamConfig:
-        """Adam at the policy lr; the skill predictor's own lr comes from ``get_optim_params`` groups."""
-        return AdamConfig(
-            lr=self.optimizer_lr,
-            weight_decay=self.optimizer_weight_decay,
-            grad_clip_norm=self.optimizer_grad_clip_norm,
-        )
-
-    def get_scheduler_preset(self) -> None:
-        return None
-
-    def validate_features(self) -> None:
-        state_keys(self)
-        action_dim(self)
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        self.check_sizes()
