@@ -1,0 +1,69 @@
+"""``kisa-annotate``: unlabelled LeRobot dataset in, annotated LeRobot dataset out.
+
+    python -m kisa_lerobot.annotate --checkpoint=outputs/kisa/checkpoint \\
+        --dataset_root=path/to/dataset --output_dir=outputs/annotated [--push_to_hub=true --repo_id=user/name]
+
+Keyframes, per-frame skills and confidence are added as columns, the library and provenance as
+``meta/skills.json``, and LeRobot-native ``language_persistent`` subtask rows (see
+``kisa_lerobot.data.writer``). Episodes are streamed one at a time.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+
+
+@dataclass
+class AnnotateConfig:
+    checkpoint: str = "outputs/kisa/checkpoint"
+    dataset_root: str | None = None  # local dataset folder (offline); or dataset_repo_id for the hub
+    dataset_repo_id: str | None = None
+    output_dir: str = "outputs/kisa/annotated"
+    repo_id: str | None = None  # repo id of the new dataset (default: <source>_annotated)
+    camera_key: str | None = None  # default: the checkpoint's camera
+    skill_library: str | None = None  # optional JSON library; must equal the checkpoint's
+    cache_dir: str | None = None
+    overwrite: bool = False
+    push_to_hub: bool = False
+    private: bool = False
+    device: str = "auto"
+
+
+def run(cfg: AnnotateConfig) -> Path:
+    from kisa_lerobot.data import SkillLibrary, open_dataset
+    from kisa_lerobot.pipeline.annotator import KisaAnnotator
+
+    output_dir = Path(cfg.output_dir)
+    if output_dir.exists() and not cfg.overwrite:
+        raise FileExistsError(
+            f"{output_dir} already exists; choose another output_dir or pass --overwrite=true."
+        )
+    if cfg.push_to_hub and not cfg.repo_id:
+        raise ValueError("--push_to_hub=true needs --repo_id=<user>/<name> for the annotated dataset.")
+    library = SkillLibrary.load(cfg.skill_library) if cfg.skill_library else None  # bad file: fail first
+    annotator = KisaAnnotator.from_pretrained(cfg.checkpoint, device=cfg.device)
+    dataset = open_dataset(cfg.dataset_repo_id, root=cfg.dataset_root)
+    return annotator.annotate_dataset(
+        dataset,
+        output_dir,
+        camera_key=cfg.camera_key,
+        repo_id=cfg.repo_id,
+        overwrite=cfg.overwrite,
+        cache_dir=cfg.cache_dir,
+        push_to_hub=cfg.push_to_hub,
+        private=cfg.private,
+        skill_library=library,
+    )
+
+
+@draccus.wrap()
+def main(cfg: AnnotateConfig) -> None:
+    path = run(cfg)
+    print(f"annotated dataset: {path}")
+    if cfg.push_to_hub:
+        print(f"pushed as {cfg.repo_id}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,310 @@
+"""``KisaAnnotator``: the paper's quick-usage shape on top of a checkpoint.
+
+    annotator = KisaAnnotator.from_pretrained("outputs/kisa/checkpoint")
+    result = annotator.annotate_video(frames_uint8, annotator.library)   # keyframes, skills, confidence
+    annotator.annotate_dataset(dataset, "outputs/annotated")              # a new LeRobot dataset
+
+Per episode: sample frames as in training -> frozen vision encoder -> ONE causal forward pass of the
+temporal module -> cosine to the stored skill-text embeddings -> peaks of the confidence -> one skill
+per segment -> mapped back to native frames. The text encoder is never loaded: the checkpoint carries
+the library's text embeddings. A dataset is streamed episode by episode (only the small per-frame
+annotation arrays are kept), validated completely, and only then written through the atomic writer,
+so a bad episode leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment
+from kisa_lerobot.data.skill_library import SkillLibrary
+from kisa_lerobot.encoders.base import NonFiniteEmbeddingError
+from kisa_lerobot.encoders.sampling import EmptyEpisodeError
+from kisa_lerobot.pipeline.checkpoint import (
+    CheckpointMismatchError,
+    KisaCheckpoint,
+    check_library,
+    load_checkpoint,
+)
+from kisa_lerobot.pipeline.predict import NativePrediction, segment_from_similarity, to_native
+from kisa_lerobot.pipeline.streaming import PhaseTimes, TimedVisionEncoder, check_camera
+
+
+class EpisodeTooShortError(ValueError):
+    """An episode with fewer than 2 frames has no boundary to find."""
+
+
+@dataclass
+class VideoAnnotation:
+    """KISA's output for one video of ``length`` native frames.
+
+    keyframes: int64 [K] native frames where a subtask finishes (last = length - 1)
+    segment_skills: int64 [K]; frame_skills: int64 [T]; confidence: float32 [T] (f_i, interpolated
+    between sampled frames); segments: native ``Segment``s; sampled_indices: int64 [T'] frames that
+    went through the encoder; similarity: float64 [T', S] cosine of every sampled frame to every skill.
+    """
+
+    length: int
+    keyframes: np.ndarray
+    segment_skills: np.ndarray
+    frame_skills: np.ndarray
+    confidence: np.ndarray
+    segments: tuple[Segment, ...]
+    sampled_indices: np.ndarray
+    similarity: np.ndarray
+    skill_names: tuple[str, ...]
+
+    def to_episode_annotation(self, episode_index: int) -> EpisodeAnnotation:
+        return EpisodeAnnotation.from_keyframes(
+            episode_index, self.length, self.keyframes, self.segment_skills.tolist(), self.confidence
+        )
+
+    def describe(self) -> list[str]:
+        """``"frames 0-41: open the drawer"`` per segment."""
+        return [
+            f"frames {s.start}-{s.end}: {self.skill_names[s.skill] if s.skill >= 0 else 'unknown'}"
+            for s in self.segments
+        ]
+
+
+class KisaAnnotator:
+    """A trained temporal module + its skill library, encoders and peak parameters."""
+
+    def __init__(self, checkpoint: KisaCheckpoint, vision_encoder=None, device: str | torch.device = "cpu"):
+        self.checkpoint = checkpoint
+        self.device = torch.device(device)
+        self.module = checkpoint.build_module(self.device)
+        self.text_embeddings = checkpoint.text_embeddings.float()
+        self._vision = None
+        if vision_encoder is not None:
+            self._check_encoder(vision_encoder)
+            self._vision = vision_encoder
+
+    # ---- construction ------------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(
+        cls, checkpoint_dir: str | Path, device: str = "auto", vision_encoder=None
+    ) -> KisaAnnotator:
+        """Load a checkpoint folder written by ``kisa-train``. ``vision_encoder`` may be passed to reuse
+        a loaded backbone; it must be the one the checkpoint was trained with."""
+        from kisa_lerobot.pipeline.training import resolve_device
+
+        return cls(
+            load_checkpoint(checkpoint_dir), vision_encoder=vision_encoder, device=resolve_device(device)
+        )
+
+    @property
+    def library(self) -> SkillLibrary:
+        return self.checkpoint.library
+
+    @property
+    def peak(self):
+        return self.checkpoint.peak
+
+    @property
+    def vision_encoder(self):
+        """The frozen vision encoder, built on first use from the checkpoint's spec."""
+        if self._vision is None:
+            from kisa_lerobot.encoders.registry import make_vision_encoder
+
+            spec = self.checkpoint.vision
+            enc = make_vision_encoder(spec.name, spec.weights, spec.image_size, device=str(self.device))
+            self._check_encoder(enc)
+            self._vision = enc
+        return self._vision
+
+    def _check_encoder(self, encoder) -> None:
+        spec = self.checkpoint.vision
+        if encoder.name != spec.id or int(encoder.dim) != spec.dim:
+            raise CheckpointMismatchError(
+                f"This checkpoint was trained on frame features of {spec.id} ({spec.dim}-d); the vision "
+                f"encoder given is {encoder.name} ({encoder.dim}-d). Use the checkpoint's encoder "
+                f"(make_vision_encoder({spec.name!r}, weights={spec.weights!r}, image_size={spec.image_size})) "
+                "or a checkpoint trained on this one."
+            )
+
+    # ---- one episode -------------------------------------------------------------------------------
+    def annotate_embeddings(
+        self, embeddings: torch.Tensor, indices: np.ndarray, length: int, episode: str = "video"
+    ) -> VideoAnnotation:
+        """Annotate from frame embeddings [T', Dv] of the native frames ``indices`` of a ``length``-frame
+        episode (as produced by the checkpoint's ``FrameSampling``)."""
+        if length < 2 or len(indices) < 2:
+            raise EpisodeTooShortError(
+                f"{episode} has {length} frame(s); KISA needs at least 2 frames to place a keyframe. Drop "
+                "episodes shorter than 2 frames (lerobot.datasets.dataset_tools.delete_episodes)."
+            )
+        emb = torch.as_tensor(embeddings).float()
+        if emb.ndim != 2 or emb.shape[1] != self.checkpoint.vision.dim:
+            raise CheckpointMismatchError(
+                f"{episode}: embeddings of shape {tuple(emb.shape)} do not fit this checkpoint, which expects "
+                f"[T, {self.checkpoint.vision.dim}] features of {self.checkpoint.vision.id}."
+            )
+        if not torch.isfinite(emb).all():
+            bad = int((~torch.isfinite(emb)).any(dim=-1).sum())
+            raise NonFiniteEmbeddingError(
+                f"{episode}: {bad} of {emb.shape[0]} frame embeddings contain NaN or inf; delete the embedding "
+                "cache (it may be corrupt) and check the frames and the vision encoder's weights."
+            )
+        with torch.no_grad():
+            v = self.module(emb[None].to(self.device))[0]
+            text = torch.nn.functional.normalize(self.text_embeddings.to(self.device), dim=-1)
+            sim = (torch.nn.functional.normalize(v, dim=-1) @ text.T).double().cpu().numpy()
+        seg = segment_from_similarity(sim, self.peak)
+        pred: NativePrediction = to_native(seg, np.asarray(indices), int(length))
+        ann = pred.to_annotation(0)
+        return VideoAnnotation(
+            length=int(length),
+            keyframes=pred.keyframes,
+            segment_skills=pred.segment_skills,
+            frame_skills=np.asarray(ann.skill_index),
+            confidence=pred.confidence,
+            segments=ann.segments,
+            sampled_indices=np.asarray(indices, dtype=np.int64),
+            similarity=sim,
+            skill_names=self.library.names,
+        )
+
+    def annotate_video(
+        self, frames: np.ndarray, skill_library: SkillLibrary | None = None
+    ) -> VideoAnnotation:
+        """Annotate uint8 frames [T, H, W, 3]. ``skill_library`` (optional) must equal the checkpoint's;
+        a different one is refused with the list of differences."""
+        check_library(self.library, skill_library)
+        frames = np.asarray(frames)
+        if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+            raise ValueError(
+                f"annotate_video expects uint8 frames [T, H, W, 3], got {frames.dtype} {frames.shape}."
+            )
+        if frames.shape[0] == 0:
+            raise EmptyEpisodeError("The video has 0 frames; there is nothing to annotate.")
+        if frames.shape[0] < 2:
+            raise EpisodeTooShortError("The video has 1 frame; KISA needs at least 2 frames.")
+        indices = self.checkpoint.sampling.sample_indices(frames.shape[0])
+        emb = self.vision_encoder.encode_frames(frames[indices])
+        return self.annotate_embeddings(emb, indices, frames.shape[0])
+
+    # ---- datasets ----------------------------------------------------------------------------------
+    def annotate_episodes(
+        self,
+        dataset,
+        camera_key: str | None = None,
+        cache_dir: str | Path | None = None,
+        episodes: list[int] | None = None,
+        times: PhaseTimes | None = None,
+        progress: bool = True,
+    ):
+        """Yield ``(episode_index, VideoAnnotation)`` one episode at a time (decode -> encode -> module).
+        With ``times``, seconds are added under ``decode``, ``encoder`` and ``temporal_peaks``."""
+        from kisa_lerobot.encoders.cache import EmbeddingCache
+        from kisa_lerobot.encoders.embed import embed_dataset_episodes
+
+        camera_key = camera_key or self.checkpoint.camera_key
+        check_camera(dataset, camera_key)
+        total = int(dataset.meta.total_episodes)
+        wanted = list(range(total)) if episodes is None else [int(e) for e in episodes]
+        for e in wanted:  # checked up front: nothing is decoded for a dataset that will fail
+            n = int(dataset.meta.episodes[e]["length"])
+            if n == 0:
+                raise EmptyEpisodeError(
+                    f"Episode {e} of {dataset.repo_id} has 0 frames; drop it before annotating."
+                )
+            if n < 2:
+                raise EpisodeTooShortError(
+                    f"Episode {e} of {dataset.repo_id} has 1 frame; KISA needs at least 2. Drop it first "
+                    "(lerobot.datasets.dataset_tools.delete_episodes)."
+                )
+        times = times if times is not None else PhaseTimes()
+        encoder = TimedVisionEncoder(self.vision_encoder, times)
+        cache = EmbeddingCache(cache_dir) if cache_dir else None
+        stream = embed_dataset_episodes(
+            dataset, encoder, camera_key, self.checkpoint.sampling, cache, episodes=wanted, progress=False
+        )
+        bar = tqdm(total=len(wanted), desc="kisa-annotate", unit="ep", disable=not progress)
+        while True:
+            enc_before = times["encoder"]
+            t0 = time.perf_counter()
+            try:
+                ep_idx, indices, emb = next(stream)
+            except StopIteration:
+                break
+            times.add("decode", time.perf_counter() - t0 - (times["encoder"] - enc_before))
+            t1 = time.perf_counter()
+            length = int(dataset.meta.episodes[int(ep_idx)]["length"])
+            result = self.annotate_embeddings(
+                emb, indices, length, episode=f"Episode {ep_idx} of {dataset.repo_id}"
+            )
+            times.add("temporal_peaks", time.perf_counter() - t1)
+            bar.update()
+            yield int(ep_idx), result
+        bar.close()
+
+    def annotate_dataset(
+        self,
+        dataset,
+        output_dir: str | Path,
+        camera_key: str | None = None,
+        repo_id: str | None = None,
+        overwrite: bool = False,
+        cache_dir: str | Path | None = None,
+        push_to_hub: bool = False,
+        hub_repo_id: str | None = None,
+        private: bool = False,
+        times: PhaseTimes | None = None,
+        progress: bool = True,
+        skill_library: SkillLibrary | None = None,
+    ) -> Path:
+        """Write an annotated copy of ``dataset`` (a ``LeRobotDataset`` or a local root) at
+        ``output_dir``; returns its path. ``push_to_hub`` uploads it as ``hub_repo_id`` (default
+        ``repo_id``). ``skill_library`` (optional) must equal the checkpoint's."""
+        from kisa_lerobot.data import open_dataset, write_annotated_dataset
+        from kisa_lerobot.data.writer import default_provenance
+
+        check_library(self.library, skill_library)
+        if isinstance(dataset, str | Path):
+            dataset = open_dataset(None, root=dataset)
+        output_dir = Path(output_dir).expanduser().resolve()
+        if output_dir.exists() and not overwrite:  # before any decoding
+            raise FileExistsError(
+                f"{output_dir} already exists; choose another output_dir or pass overwrite=True to replace it."
+            )
+        if push_to_hub and not (hub_repo_id or repo_id):
+            raise ValueError(
+                "push_to_hub needs a repo id: pass repo_id (or hub_repo_id), e.g. 'user/my_dataset'."
+            )
+        times = times if times is not None else PhaseTimes()
+        annotations = {
+            e: r.to_episode_annotation(e)
+            for e, r in self.annotate_episodes(dataset, camera_key, cache_dir, None, times, progress)
+        }
+        provenance = default_provenance(
+            annotator="kisa",
+            checkpoint_sha256=self.checkpoint.sha256,
+            parameters={
+                "peak": self.peak.to_dict(),
+                "vision_encoder": self.checkpoint.vision.id,
+                "text_encoder": self.checkpoint.text.id,
+                "camera_key": camera_key or self.checkpoint.camera_key,
+                "sampling": {
+                    "stride": self.checkpoint.sampling.stride,
+                    "num_frames": self.checkpoint.sampling.num_frames,
+                },
+                "checkpoint_step": self.checkpoint.step,
+            },
+        )
+        t0 = time.perf_counter()
+        path = write_annotated_dataset(
+            dataset, annotations, self.library, output_dir, repo_id, provenance, overwrite
+        )
+        times.add("write", time.perf_counter() - t0)
+        if push_to_hub:
+            from kisa_lerobot.data.hub import push_annotated_dataset
+
+            push_annotated_dataset(path, hub_repo_id or repo_id, private=private)
+        return path

@@ -1,0 +1,403 @@
+"""The evaluation harness: Table 1 (KISA vs UVD / KTS / FT- / raw similarity) and Table 3 (ablation).
+
+Every method sees the same frozen frame embeddings of the same test episodes (read once through the
+cache) on the same sampled timeline, and every prediction is mapped back to native frames before it
+is scored, so the 100-frame-protocol and native figures are computed from one prediction. Learned
+methods (KISA, its ablations, FT-) are trained once per seed on the training split and choose their
+peak parameters on the validation split; the test split is only ever scored. Each method's figure is
+the mean over test episodes per seed, reported as mean ± std over seeds (UVD and KTS are
+deterministic: one run).
+
+Outputs in ``output_dir``: ``table.md`` (both tables), ``table.csv`` (one row per method: mean and
+std of every metric), ``results.json`` (per seed and per episode), ``checkpoints/`` (one KISA
+checkpoint per seed and ablation) and ``plots/`` (confidence curve + similarity heatmap per plotted
+test episode, first seed of full KISA).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
+from kisa_lerobot.baselines.kts import KTSConfig, kts_segment
+from kisa_lerobot.baselines.raw_similarity import raw_similarity_segment
+from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
+from kisa_lerobot.metrics import aggregate
+from kisa_lerobot.pipeline.checkpoint import check_library
+from kisa_lerobot.pipeline.predict import (
+    prediction_metrics,
+    segment_from_similarity,
+    select_peak_config,
+    similarity_curves,
+    to_native,
+)
+from kisa_lerobot.pipeline.training import (
+    TrainConfig,
+    build_encoders,
+    make_template,
+    prepare_training_data,
+    resolve_device,
+    train_kisa,
+)
+
+log = logging.getLogger(__name__)
+
+ALIGNED_ENCODERS = {"clip", "liv"}  # vision + text towers trained into one space
+ABLATIONS = ("no_monotonic", "no_history_negatives", "no_temporal_module")
+ABLATION_LABELS = {
+    "kisa": "KISA (full)",
+    "no_monotonic": "w/o monotonic alignment",
+    "no_history_negatives": "w/o history negatives (disjoint history + reversal)",
+    "no_temporal_module": "w/o temporal module (per-frame MLP, same losses)",
+}
+METRICS = (
+    ("number_error", "Number error ↓", 1.0, 2),
+    ("f1_100", "F1 @100 (%) ↑", 100.0, 1),
+    ("mae_100", "MAE @100 ↓", 1.0, 1),
+    ("f1_native", "F1 native (%) ↑", 100.0, 1),
+    ("mae_native", "MAE native ↓", 1.0, 1),
+    ("top1", "Top-1 (%) ↑", 100.0, 1),
+)
+
+
+@dataclass
+class EvalConfig:
+    """``kisa-eval``. ``train`` configures KISA's training (training dataset, validation split,
+    encoders, sampling, sizes, loss, steps); the same embeddings serve every method."""
+
+    test_root: str = "outputs/playtable_demos/test"
+    output_dir: str = "outputs/kisa/eval"
+    train: TrainConfig = field(default_factory=TrainConfig)
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    ablations: list[str] = field(default_factory=lambda: list(ABLATIONS))
+    ft: FTConfig = field(default_factory=FTConfig)
+    uvd: UVDConfig = field(default_factory=UVDConfig)
+    kts: KTSConfig = field(default_factory=KTSConfig)
+    max_plots: int = 4
+    overwrite: bool = False
+
+
+@dataclass
+class MethodResult:
+    name: str
+    group: str  # "table1" or "ablation"
+    per_seed: list[dict[str, float]] = field(default_factory=list)  # mean over episodes, per seed
+    per_episode: list[list[dict[str, float]]] = field(default_factory=list)
+    note: str = ""
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        return aggregate(self.per_seed) if self.per_seed else {}
+
+
+def _episode_rows(preds, episodes, with_skills: bool) -> list[dict[str, float]]:
+    return [prediction_metrics(p, e.truth, with_skills) for p, e in zip(preds, episodes, strict=True)]
+
+
+def _mean_row(rows: list[dict[str, float]]) -> dict[str, float]:
+    return {k: v["mean"] for k, v in aggregate(rows).items()}
+
+
+def _ablation_config(cfg: TrainConfig, name: str) -> TrainConfig:
+    if name == "kisa":
+        return cfg
+    if name == "no_monotonic":
+        return replace(cfg, loss=replace(cfg.loss, use_monotonic=False))
+    if name == "no_history_negatives":
+        return replace(cfg, loss=replace(cfg.loss, use_history_negatives=False, use_reversal_negatives=False))
+    if name == "no_temporal_module":
+        return replace(cfg, temporal=False)
+    raise ValueError(f"Unknown ablation {name!r}; choose from {list(ABLATIONS)}.")
+
+
+def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
+    """Train / run every method, score them on the test split, write tables and plots."""
+    from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
+    from kisa_lerobot.encoders.cache import EmbeddingCache
+    from kisa_lerobot.pipeline.episodes import load_labelled_episodes
+
+    for a in cfg.ablations:
+        _ablation_config(cfg.train, a)  # unknown names fail before any work
+    if not cfg.seeds:
+        raise ValueError("seeds is empty; give at least one training seed, e.g. --seeds='[0,1,2]'.")
+    out = Path(cfg.output_dir)
+    if out.exists() and any(out.iterdir()) and not cfg.overwrite:
+        raise FileExistsError(f"{out} already exists; choose another output_dir or pass --overwrite=true.")
+    out.mkdir(parents=True, exist_ok=True)
+    tcfg = cfg.train
+    if tcfg.torch_threads:
+        torch.set_num_threads(tcfg.torch_threads)
+    device = resolve_device(tcfg.device)
+    if vision_encoder is None or text_encoder is None:
+        v, t = build_encoders(tcfg, device)
+        vision_encoder, text_encoder = vision_encoder or v, text_encoder or t
+
+    data = prepare_training_data(tcfg, vision_encoder, text_encoder)
+    test_ds = open_dataset(None, root=cfg.test_root)
+    check_library(data.library, read_skill_library(test_ds.root))
+    test_truth = read_annotations(test_ds, data.library)
+    from kisa_lerobot.encoders.sampling import FrameSampling
+
+    sampling = FrameSampling(stride=tcfg.stride, num_frames=tcfg.num_frames)
+    cache = EmbeddingCache(tcfg.cache_dir) if tcfg.cache_dir else None
+    test = load_labelled_episodes(
+        test_ds, test_truth, vision_encoder, tcfg.camera_key, sampling, cache, None, tcfg.loop.progress
+    )
+    if not test:
+        raise ValueError(f"No usable labelled episode in the test split {cfg.test_root}.")
+    text = data.text_embeddings
+
+    results: dict[str, MethodResult] = {}
+    plot_payload = None
+    variants = ["kisa", *cfg.ablations]
+    for variant in variants:
+        name = "KISA" if variant == "kisa" else f"KISA {ABLATION_LABELS[variant]}"
+        res = results[variant] = MethodResult(name, "table1" if variant == "kisa" else "ablation")
+        vcfg = _ablation_config(tcfg, variant)
+        for seed in tqdm(cfg.seeds, desc=f"{variant} seeds", disable=not tcfg.loop.progress):
+            template = make_template(
+                vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}
+            )
+            trained = train_kisa(
+                data.train,
+                data.val,
+                text,
+                template,
+                replace(vcfg.loop, seed=int(seed)),
+                output_dir=out / "checkpoints" / f"{variant}_seed{seed}",
+                device=device,
+                peak_search=vcfg.peak_search,
+            )
+            sims = similarity_curves(trained.module, test, text, device)
+            preds = [
+                to_native(segment_from_similarity(s, trained.checkpoint.peak), e.indices, e.length)
+                for s, e in zip(sims, test, strict=True)
+            ]
+            rows = _episode_rows(preds, test, with_skills=True)
+            res.per_episode.append(rows)
+            res.per_seed.append(_mean_row(rows))
+            if variant == "kisa" and plot_payload is None:
+                plot_payload = (sims, preds, trained.checkpoint.peak)
+
+    # FT-: per-frame MLP, vanilla frame-level contrastive alignment, peaks chosen on validation
+    ft = results["ft"] = MethodResult("FT- (frame-level fine-tune)", "table1")
+    for seed in tqdm(cfg.seeds, desc="FT- seeds", disable=not tcfg.loop.progress):
+        aligner = FrameAligner(
+            int(vision_encoder.dim), int(text_encoder.dim), replace(cfg.ft, seed=int(seed))
+        )
+        aligner.fit(
+            [e.embeddings for e in data.train],
+            [torch.from_numpy(e.sampled_skills) for e in data.train],
+            text,
+            progress=tcfg.loop.progress,
+        )
+        peak, _ = select_peak_config(
+            similarity_curves(aligner.model, data.val, text), data.val, tcfg.peak_search, tcfg.peak
+        )
+        sims = similarity_curves(aligner.model, test, text)
+        preds = [
+            to_native(segment_from_similarity(s, peak), e.indices, e.length)
+            for s, e in zip(sims, test, strict=True)
+        ]
+        rows = _episode_rows(preds, test, with_skills=True)
+        ft.per_episode.append(rows)
+        ft.per_seed.append(_mean_row(rows))
+
+    # UVD and KTS: unsupervised, deterministic, no skill names
+    for key, label, fn in (
+        ("uvd", "UVD", lambda e: uvd_segment(e.embeddings.numpy(), cfg.uvd)),
+        ("kts", "KTS", lambda e: kts_segment(e.embeddings.numpy(), cfg.kts)),
+    ):
+        preds = [to_native(fn(e), e.indices, e.length) for e in test]
+        rows = _episode_rows(preds, test, with_skills=False)
+        results[key] = MethodResult(
+            label, "table1", [_mean_row(rows)], [rows], note="deterministic; names no skills"
+        )
+
+    # raw backbone similarity: only with an aligned image-text backbone
+    aligned = tcfg.vision_encoder in ALIGNED_ENCODERS and tcfg.text_encoder == tcfg.vision_encoder
+    raw = results["raw"] = MethodResult(f"Raw {tcfg.vision_encoder} similarity", "table1")
+    if aligned:
+        val_sims = [_raw_sims(e, text) for e in data.val]
+        peak, _ = select_peak_config(val_sims, data.val, tcfg.peak_search, tcfg.peak)
+        preds = [
+            to_native(raw_similarity_segment(e.embeddings, text, peak, aligned=True), e.indices, e.length)
+            for e in test
+        ]
+        rows = _episode_rows(preds, test, with_skills=True)
+        raw.per_episode.append(rows)
+        raw.per_seed.append(_mean_row(rows))
+    else:
+        raw.note = (
+            f"n/a: {tcfg.vision_encoder} + {tcfg.text_encoder} are not an aligned image-text backbone "
+            "(configure clip or liv weights for both encoders)"
+        )
+
+    plots = _write_plots(out / "plots", test, plot_payload, data.library, cfg.max_plots)
+    meta = {
+        "test_root": str(Path(cfg.test_root).resolve()),
+        "test_episodes": len(test),
+        "train_episodes": len(data.train),
+        "val_episodes": len(data.val),
+        "seeds": list(cfg.seeds),
+        "vision_encoder": vision_encoder.name,
+        "text_encoder": text_encoder.name,
+        "sampling": sampling.id,
+        "steps": tcfg.loop.steps,
+    }
+    write_tables(out, results, meta)
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "meta": meta,
+                "methods": {
+                    k: {
+                        "name": r.name,
+                        "group": r.group,
+                        "note": r.note,
+                        "per_seed": r.per_seed,
+                        "per_episode": r.per_episode,
+                    }
+                    for k, r in results.items()
+                },
+            },
+            indent=1,
+            default=_json_default,
+        )
+        + "\n",
+        encoding="utf-8",
+    )
+    return {"output_dir": out, "results": results, "plots": plots, "meta": meta}
+
+
+def _json_default(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    raise TypeError(type(x).__name__)
+
+
+def _raw_sims(ep, text: torch.Tensor) -> np.ndarray:
+    x = torch.nn.functional.normalize(ep.embeddings.float(), dim=-1)
+    return (x @ torch.nn.functional.normalize(text.float(), dim=-1).T).double().numpy()
+
+
+def _cell(summary: dict, key: str, scale: float, digits: int) -> str:
+    s = summary.get(key)
+    if s is None or not math.isfinite(s["mean"]):
+        return "n/a"
+    if s["n"] <= 1:
+        return f"{s['mean'] * scale:.{digits}f}"
+    return f"{s['mean'] * scale:.{digits}f} ± {s['std'] * scale:.{digits}f}"
+
+
+def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> None:
+    """``table.md`` (Table 1 + Table 3) and ``table.csv``."""
+    header = "| Method | " + " | ".join(m[1] for m in METRICS) + " | Runs |"
+    sep = "|" + "---|" * (len(METRICS) + 2)
+
+    def line(r: MethodResult) -> str:
+        s = r.summary()
+        if not r.per_seed:
+            return f"| {r.name} | " + " | ".join("n/a" for _ in METRICS) + f" | {r.note} |"
+        cells = [_cell(s, k, sc, d) for k, _, sc, d in METRICS]
+        return f"| {r.name} | " + " | ".join(cells) + f" | {len(r.per_seed)} |"
+
+    t1 = [results[k] for k in ("kisa", "ft", "uvd", "kts", "raw") if k in results]
+    abl = [results["kisa"]] + [r for r in results.values() if r.group == "ablation"]
+    lines = [
+        "# KISA keyframe and skill annotation — evaluation",
+        "",
+        f"Test split `{meta['test_root']}`: {meta['test_episodes']} episodes; trained on {meta['train_episodes']} "
+        f"episodes, peaks chosen on {meta['val_episodes']} validation episodes; seeds {meta['seeds']}; "
+        f"{meta['steps']} steps; encoders `{meta['vision_encoder']}` / `{meta['text_encoder']}`; sampling `{meta['sampling']}`.",
+        "Figures: mean over test episodes per run, then mean ± std over runs (seeds). @100 = the paper's "
+        "protocol (videos resampled to 100 frames, ±2 frames, one-to-one matching); native = native frames "
+        "with the same window scaled to the episode. UVD and KTS name no skills (top-1 n/a).",
+        "",
+        "## Table 1 — keyframe identification and skill annotation",
+        "",
+        header,
+        sep,
+        *[line(r) for r in t1],
+        "",
+        "## Table 3 — ablation (each a separate training configuration)",
+        "",
+        header,
+        sep,
+        *[
+            line(r) if r is not results["kisa"] else line(replace(r, name=ABLATION_LABELS["kisa"]))
+            for r in abl
+        ],
+        "",
+    ]
+    notes = [f"- {r.name}: {r.note}" for r in results.values() if r.note]
+    if notes:
+        lines += ["Notes:", "", *notes, ""]
+    (out / "table.md").write_text("\n".join(lines), encoding="utf-8")
+    with open(out / "table.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            [
+                "id",
+                "method",
+                "group",
+                "runs",
+                *[f"{k}_{s}" for k, *_ in METRICS for s in ("mean", "std")],
+                "note",
+            ]
+        )
+        for key, r in results.items():
+            s = r.summary()
+            vals = []
+            for k, *_ in METRICS:
+                entry = s.get(k)
+                ok = entry is not None and math.isfinite(entry["mean"])
+                vals += [f"{entry['mean']:.6f}" if ok else "n/a", f"{entry['std']:.6f}" if ok else "n/a"]
+            w.writerow([key, r.name, r.group, len(r.per_seed), *vals, r.note])
+
+
+def _write_plots(folder: Path, test, payload, library, max_plots: int) -> list[Path]:
+    from kisa_lerobot.pipeline.plots import plot_confidence, plot_similarity
+
+    if payload is None or max_plots <= 0:
+        return []
+    sims, preds, _ = payload
+    paths = []
+    for ep, sim, pred in list(zip(test, sims, preds, strict=True))[:max_plots]:
+        tag = f"episode_{ep.episode_index:06d}"
+        paths.append(
+            plot_confidence(
+                folder / f"{tag}_confidence.png",
+                pred.confidence,
+                pred.keyframes,
+                ep.truth.keyframes,
+                pred.segment_skills,
+                ep.truth.segments,
+                library.names,
+                title=f"Episode {ep.episode_index}: KISA confidence (red: predicted keyframes + skills, "
+                "black dashed: ground truth)",
+            )
+        )
+        kf_sampled = np.searchsorted(ep.indices, pred.keyframes)
+        paths.append(
+            plot_similarity(
+                folder / f"{tag}_similarity.png",
+                sim,
+                library.names,
+                ep.indices,
+                ep.segments,
+                kf_sampled,
+                title=f"Episode {ep.episode_index}: skill-by-frame similarity (white: ground-truth segments, "
+                "red ▼: predicted keyframes)",
+            )
+        )
+    return paths

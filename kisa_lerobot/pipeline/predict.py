@@ -1,0 +1,134 @@
+"""From a method's output on the sampled timeline to native-frame predictions and metrics.
+
+Every method (KISA, FT-, UVD, KTS) runs on the same sampled frame embeddings and returns a
+``Segmentation`` whose keyframes are sampled positions. ``to_native`` maps it back: keyframe ``k``
+becomes native frame ``indices[k]`` (the last sampled position is the last native frame, so the last
+frame still closes the last segment) and the per-frame confidence is linearly interpolated between
+sampled frames. The peak-parameter search lives here too because it is the same computation: it must
+only ever be called on validation episodes.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from kisa_lerobot.data.annotation import EpisodeAnnotation
+from kisa_lerobot.metrics import aggregate, episode_metrics
+from kisa_lerobot.model.inference import PeakConfig, Segmentation, find_keyframes, segments_from_keyframes
+
+
+@dataclass
+class NativePrediction:
+    """A prediction on native frames: keyframes (last = length - 1), one skill per segment
+    (-1 = unknown / not named), per-frame confidence."""
+
+    length: int
+    keyframes: np.ndarray
+    segment_skills: np.ndarray
+    confidence: np.ndarray
+
+    def to_annotation(self, episode_index: int) -> EpisodeAnnotation:
+        return EpisodeAnnotation.from_keyframes(
+            episode_index, self.length, self.keyframes, self.segment_skills.tolist(), self.confidence
+        )
+
+    def frame_skills(self) -> np.ndarray:
+        counts = np.diff(np.concatenate([[-1], self.keyframes]))
+        return np.repeat(self.segment_skills, counts)
+
+
+def to_native(seg: Segmentation, indices: np.ndarray, length: int) -> NativePrediction:
+    indices = np.asarray(indices, dtype=np.int64)
+    if seg.length != len(indices) or indices[-1] != length - 1 or indices[0] != 0:
+        raise ValueError(
+            f"A segmentation of {seg.length} sampled frames cannot be mapped with {len(indices)} indices "
+            f"onto {length} native frames (indices must run from 0 to {length - 1})."
+        )
+    kf = indices[seg.keyframes]
+    conf = np.interp(np.arange(length), indices, seg.frame_confidence).astype(np.float32)
+    return NativePrediction(length, kf, np.asarray(seg.segment_skills, dtype=np.int64), conf)
+
+
+def prediction_metrics(
+    pred: NativePrediction, truth: EpisodeAnnotation, with_skills: bool
+) -> dict[str, float]:
+    """Table-1 figures of one episode (``*_100`` = paper protocol, ``*_native`` = frames)."""
+    return episode_metrics(
+        pred.keyframes,
+        truth.keyframes,
+        truth.length,
+        pred.frame_skills() if with_skills else None,
+        np.asarray(truth.skill_index) if with_skills else None,
+    )
+
+
+@torch.no_grad()
+def similarity_curves(module, episodes, text_embeddings: torch.Tensor, device="cpu") -> list[np.ndarray]:
+    """Per episode, cosine similarity [T', S] of the module's outputs to every skill text
+    (one causal forward pass per episode)."""
+    module.eval()
+    text = F.normalize(text_embeddings.float().to(device), dim=-1)
+    out = []
+    for ep in episodes:
+        v = module(ep.embeddings.float()[None].to(device))[0]
+        out.append((F.normalize(v, dim=-1) @ text.T).double().cpu().numpy())
+    return out
+
+
+def segment_from_similarity(sim: np.ndarray, peak: PeakConfig) -> Segmentation:
+    f = sim.max(axis=1)
+    tail = peak.distance if peak.tail is None else peak.tail
+    return segments_from_keyframes(
+        find_keyframes(f, peak), sim, len(f), peak.unknown_floor, peak.segment_skill, tail
+    )
+
+
+@dataclass
+class PeakSearchConfig:
+    """Grid of peak-picking parameters tried on the validation split (distances in sampled frames,
+    prominences in cosine units, Gaussian smoothing sigma in sampled frames)."""
+
+    distances: list[int] = field(default_factory=lambda: [2, 3, 4, 6, 8])
+    prominences: list[float] = field(default_factory=lambda: [0.005, 0.01, 0.02, 0.05, 0.1, 0.2])
+    smoothings: list[float] = field(default_factory=lambda: [0.0, 1.0])
+
+
+def select_peak_config(
+    sims: list[np.ndarray], episodes, search: PeakSearchConfig, base: PeakConfig | None = None
+) -> tuple[PeakConfig, dict]:
+    """The grid point with the best mean F1 (100-frame protocol) on the given VALIDATION episodes;
+    ties go to the lower number error, then to the earlier grid point. Returns the config and a
+    summary (best score, grid size, number of episodes)."""
+    if not episodes:
+        raise ValueError("Peak parameters are chosen on validation episodes; none were given.")
+    base = base or PeakConfig()
+    best, best_key, tried = None, None, 0
+    for d, p, s in itertools.product(search.distances, search.prominences, search.smoothings):
+        cfg = replace(base, distance=int(d), prominence=float(p), smoothing=float(s))
+        rows = []
+        for sim, ep in zip(sims, episodes, strict=True):
+            pred = to_native(segment_from_similarity(sim, cfg), ep.indices, ep.length)
+            rows.append(prediction_metrics(pred, ep.truth, with_skills=False))
+        stats = aggregate(rows)
+        key = (stats["f1_100"]["mean"], -stats["number_error"]["mean"])
+        tried += 1
+        if best_key is None or key > best_key:
+            best, best_key = cfg, key
+    summary = {
+        "criterion": "max mean f1_100 on validation, then min number_error",
+        "val_f1_100": best_key[0],
+        "val_number_error": -best_key[1],
+        "grid_points": tried,
+        "val_episodes": len(episodes),
+        "grid": {
+            "distances": list(search.distances),
+            "prominences": list(search.prominences),
+            "smoothings": list(search.smoothings),
+        },
+    }
+    return best, summary

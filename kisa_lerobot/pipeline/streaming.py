@@ -1,0 +1,51 @@
+"""Small helpers shared by the streamed annotation and the training data path: the camera check
+that names the available cameras, and a timing proxy around a vision encoder (benchmarks split the
+time of the embedding stream into decoding and encoding with it)."""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+
+from kisa_lerobot.data.dataset_io import CameraKeyError, camera_keys
+
+
+def check_camera(dataset, camera_key: str) -> None:
+    """``CameraKeyError`` listing the dataset's cameras when ``camera_key`` is not one of them."""
+    keys = camera_keys(dataset)
+    if camera_key not in keys:
+        raise CameraKeyError(
+            f"Camera {camera_key!r} is not in dataset {dataset.repo_id}; available camera keys: {keys}. "
+            "Pass one of them (e.g. --camera_key=" + (keys[0] if keys else "<none>") + ")."
+        )
+
+
+class PhaseTimes(defaultdict):
+    """Seconds per named phase (``decode``, ``encoder``, ``temporal_peaks``, ``write``, ...)."""
+
+    def __init__(self):
+        super().__init__(float)
+
+    def add(self, phase: str, seconds: float) -> None:
+        self[phase] += seconds
+
+
+class TimedVisionEncoder:
+    """Delegates to a vision encoder and adds the time spent in ``encode_frames`` to ``times``."""
+
+    def __init__(self, encoder, times: PhaseTimes, phase: str = "encoder"):
+        self._encoder = encoder
+        self._times = times
+        self._phase = phase
+        self.frames = 0
+
+    def __getattr__(self, name):
+        return getattr(self._encoder, name)
+
+    def encode_frames(self, frames, batch_size: int = 64):
+        t0 = time.perf_counter()
+        try:
+            return self._encoder.encode_frames(frames, batch_size=batch_size)
+        finally:
+            self._times.add(self._phase, time.perf_counter() - t0)
+            self.frames += int(frames.shape[0])

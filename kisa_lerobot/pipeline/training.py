@@ -1,0 +1,409 @@
+"""The KISA training loop: cached embeddings in, a safetensors checkpoint out.
+
+``train_kisa`` works on ``LabelledEpisode`` lists (embeddings already computed), so evaluation can
+train several seeds and ablations on the same embeddings; ``run_training`` is the command's job:
+open the dataset(s), read the ground truth, embed through the cache, encode the skill texts once,
+train, choose the peak parameters on the validation split and save.
+
+Each step draws ``batch_size`` whole episodes (as padded sequences) without replacement from a seeded
+generator and applies ``kisa_loss``; AdamW with the paper's lr 1e-4 and weight decay 2e-5. Every
+``val_every`` steps the validation loss (fixed anchors, eval mode) and the validation F1 are logged.
+Resuming restores weights, AdamW moments, both RNG states and the step count.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from kisa_lerobot.metrics import aggregate
+from kisa_lerobot.model.batch import EpisodeBatch
+from kisa_lerobot.model.inference import PeakConfig
+from kisa_lerobot.model.losses import LossConfig, kisa_loss
+from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
+from kisa_lerobot.pipeline.checkpoint import (
+    CONFIG_FILE,
+    CheckpointMismatchError,
+    EncoderSpec,
+    KisaCheckpoint,
+    check_library,
+    load_checkpoint,
+    save_checkpoint,
+)
+from kisa_lerobot.pipeline.episodes import LabelledEpisode
+from kisa_lerobot.pipeline.predict import (
+    PeakSearchConfig,
+    prediction_metrics,
+    segment_from_similarity,
+    select_peak_config,
+    similarity_curves,
+    to_native,
+)
+
+log = logging.getLogger(__name__)
+VAL_SEED = 12345  # anchors / negatives of the validation loss: the same at every evaluation
+
+
+def resolve_device(device: str) -> torch.device:
+    """``"auto"`` = CUDA when present, else CPU; anything else is passed to ``torch.device``."""
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+@dataclass
+class LoopConfig:
+    """Optimisation settings of ``train_kisa``."""
+
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 2e-5
+    seed: int = 0
+    val_every: int = 200
+    save_every: int = 500
+    grad_clip: float = 1.0
+    progress: bool = True
+
+
+@dataclass
+class TrainResult:
+    module: TemporalModule
+    checkpoint: KisaCheckpoint
+    history: list[dict[str, Any]]
+    step: int
+
+
+def _batch(episodes: list[LabelledEpisode], picks: list[int], device) -> EpisodeBatch:
+    eps = [episodes[i] for i in picks]
+    return EpisodeBatch.from_episodes(
+        [e.embeddings for e in eps], [e.segments for e in eps], [e.episode_index for e in eps]
+    ).to(device)
+
+
+@torch.no_grad()
+def evaluate_loss(
+    module, episodes: list[LabelledEpisode], text: torch.Tensor, loss_cfg: LossConfig, batch_size: int, device
+) -> float:
+    """Mean KISA loss over ``episodes`` in eval mode with fixed sampling (comparable across steps)."""
+    was = module.training
+    module.eval()
+    g = torch.Generator().manual_seed(VAL_SEED)
+    total, count = 0.0, 0
+    for start in range(0, len(episodes), batch_size):
+        picks = list(range(start, min(start + batch_size, len(episodes))))
+        out = kisa_loss(module, _batch(episodes, picks, device), text.to(device), loss_cfg, g)
+        total += float(out["loss"]) * len(picks)
+        count += len(picks)
+    module.train(was)
+    return total / max(count, 1)
+
+
+def validation_scores(module, episodes, text, peak: PeakConfig, device) -> dict[str, float]:
+    """Mean F1 (100-frame protocol), number error and top-1 of ``module`` on ``episodes``."""
+    sims = similarity_curves(module, episodes, text, device)
+    rows = [
+        prediction_metrics(to_native(segment_from_similarity(s, peak), e.indices, e.length), e.truth, True)
+        for s, e in zip(sims, episodes, strict=True)
+    ]
+    stats = aggregate(rows)
+    return {k: stats[k]["mean"] for k in ("f1_100", "number_error", "top1")}
+
+
+def train_kisa(
+    train_eps: list[LabelledEpisode],
+    val_eps: list[LabelledEpisode],
+    text_embeddings: torch.Tensor,
+    template: KisaCheckpoint,
+    loop: LoopConfig,
+    output_dir: str | Path | None = None,
+    resume: bool = False,
+    device: str | torch.device = "cpu",
+    peak_search: PeakSearchConfig | None = None,
+) -> TrainResult:
+    """Train a temporal module (sizes, loss, encoders, library from ``template``); save to
+    ``output_dir`` every ``save_every`` steps and at the end (with the peak parameters chosen on
+    ``val_eps``). ``resume=True`` continues from the checkpoint in ``output_dir``."""
+    if not train_eps:
+        raise ValueError("No training episodes: every episode was unlabelled or too short.")
+    if not val_eps:
+        raise ValueError(
+            "No validation episodes: peak parameters are chosen on a held-out split; give val_root or a "
+            "val_fraction that leaves at least one labelled episode."
+        )
+    if text_embeddings.shape[0] != len(template.library):
+        raise ValueError(
+            f"{text_embeddings.shape[0]} text embeddings for a library of {len(template.library)} skills."
+        )
+    device = torch.device(device)
+    torch.manual_seed(loop.seed)
+    module = TemporalModule(template.temporal).to(device)
+    opt = torch.optim.AdamW(module.parameters(), lr=loop.lr, weight_decay=loop.weight_decay)
+    gen = torch.Generator().manual_seed(loop.seed)
+    step = 0
+    history: list[dict[str, Any]] = []
+    out_dir = Path(output_dir) if output_dir is not None else None
+    if resume:
+        if out_dir is None or not (out_dir / CONFIG_FILE).is_file():
+            raise FileNotFoundError(
+                f"resume=true but {out_dir} holds no checkpoint; run without resume first."
+            )
+        prev = load_checkpoint(out_dir, with_optimizer=True)
+        _check_resumable(prev, template)
+        module.load_state_dict(prev.state_dict)
+        opt.load_state_dict(prev.optimizer_state)
+        torch.set_rng_state(prev.rng_state["rng.torch"])
+        if "rng.generator" in prev.rng_state:
+            gen.set_state(prev.rng_state["rng.generator"])
+        step = prev.step
+        history = list(prev.train.get("history", []))
+        log.info("Resuming from step %d of %s", step, out_dir)
+
+    text = text_embeddings.float()
+    train_info = {
+        **asdict(loop),
+        "train_episodes": len(train_eps),
+        "val_episodes": len(val_eps),
+        "device": str(device),
+        **template.train,
+    }
+
+    def snapshot(at_step: int, final: bool) -> KisaCheckpoint:
+        ckpt = replace(template, step=at_step, train={**train_info, "history": history})
+        ckpt.text_embeddings = text
+        if final:
+            sims = similarity_curves(module, val_eps, text, device)
+            ckpt.peak, ckpt.peak_selection = select_peak_config(
+                sims, val_eps, peak_search or PeakSearchConfig(), template.peak
+            )
+            module.train()
+        return ckpt
+
+    module.train()
+    bar = tqdm(total=loop.steps, initial=step, desc="kisa-train", unit="step", disable=not loop.progress)
+    last_loss = math.nan
+    while step < loop.steps:
+        picks = torch.randperm(len(train_eps), generator=gen)[: loop.batch_size].tolist()
+        out = kisa_loss(module, _batch(train_eps, picks, device), text.to(device), template.loss, gen)
+        opt.zero_grad(set_to_none=True)
+        out["loss"].backward()
+        if loop.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(module.parameters(), loop.grad_clip)
+        opt.step()
+        step += 1
+        last_loss = float(out["loss"].detach())
+        bar.update()
+        if step % loop.val_every == 0 or step == loop.steps:
+            entry = {"step": step, "train_loss": last_loss}
+            entry["val_loss"] = evaluate_loss(module, val_eps, text, template.loss, loop.batch_size, device)
+            entry.update(
+                {
+                    f"val_{k}": v
+                    for k, v in validation_scores(module, val_eps, text, template.peak, device).items()
+                }
+            )
+            module.train()
+            history.append(entry)
+            bar.set_postfix(
+                loss=f"{last_loss:.3f}",
+                val_loss=f"{entry['val_loss']:.3f}",
+                val_f1=f"{entry['val_f1_100']:.2f}",
+            )
+        if out_dir is not None and step % loop.save_every == 0 and step < loop.steps:
+            save_checkpoint(out_dir, snapshot(step, final=False), module, opt, gen)
+    bar.close()
+    final = snapshot(step, final=True)
+    if out_dir is not None:
+        save_checkpoint(out_dir, final, module, opt, gen)
+        (out_dir / "history.json").write_text(json.dumps(history, indent=1) + "\n", encoding="utf-8")
+    else:
+        final.state_dict = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
+    module.eval()
+    return TrainResult(module, final, history, step)
+
+
+def _check_resumable(prev: KisaCheckpoint, template: KisaCheckpoint) -> None:
+    if prev.vision.id != template.vision.id or prev.text.id != template.text.id:
+        raise CheckpointMismatchError(
+            f"Cannot resume: the checkpoint was trained with {prev.vision.id} / {prev.text.id}, this run uses "
+            f"{template.vision.id} / {template.text.id}."
+        )
+    if prev.temporal.to_dict() != template.temporal.to_dict():
+        raise CheckpointMismatchError(
+            f"Cannot resume: temporal sizes differ (checkpoint {prev.temporal.to_dict()}, run "
+            f"{template.temporal.to_dict()})."
+        )
+    check_library(prev.library, template.library)
+
+
+# ---- the command ---------------------------------------------------------------------------------
+
+
+@dataclass
+class TrainConfig:
+    """``kisa-train``: train KISA on a LeRobot dataset with ground-truth annotations."""
+
+    dataset_root: str = "outputs/playtable_demos/train"
+    repo_id: str | None = None
+    # held-out split: a second dataset, or else this fraction of the training dataset's episodes
+    val_root: str | None = None
+    val_fraction: float = 0.2
+    camera_key: str = "observation.images.static"
+    # skill library JSON; default: the dataset's meta/skills.json (needed for datasets labelled only
+    # with language_persistent subtask rows by other tools)
+    skill_library: str | None = None
+    output_dir: str = "outputs/kisa/checkpoint"
+    cache_dir: str | None = "outputs/kisa/embedding_cache"
+    vision_encoder: str = "efficientnet-lite0"
+    vision_weights: str | None = None
+    image_size: int | None = 112
+    text_encoder: str = "minilm"
+    text_weights: str | None = None
+    # paper protocol: every episode resampled to 100 frames (None = native frames, or use stride)
+    num_frames: int | None = 100
+    stride: int | None = None
+    num_layers: int = 2
+    num_heads: int = 4
+    width: int = 256
+    dropout: float = 0.1
+    temporal: bool = True  # False = the "w/o temporal module" ablation (per-frame MLP)
+    loss: LossConfig = field(default_factory=LossConfig)
+    peak: PeakConfig = field(default_factory=PeakConfig)
+    peak_search: PeakSearchConfig = field(default_factory=PeakSearchConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    resume: bool = False
+    device: str = "auto"
+    torch_threads: int | None = None
+
+
+def make_template(
+    cfg: TrainConfig, vision_encoder, text_encoder, library, extra: dict | None = None
+) -> KisaCheckpoint:
+    from kisa_lerobot.encoders.sampling import FrameSampling
+
+    temporal = TemporalConfig(
+        input_dim=int(vision_encoder.dim),
+        text_dim=int(text_encoder.dim),
+        num_layers=cfg.num_layers,
+        num_heads=cfg.num_heads,
+        width=cfg.width,
+        dropout=cfg.dropout,
+        temporal=cfg.temporal,
+    )
+    return KisaCheckpoint(
+        vision=EncoderSpec.of_vision(cfg.vision_encoder, vision_encoder, cfg.vision_weights),
+        text=EncoderSpec.of_text(cfg.text_encoder, text_encoder, cfg.text_weights),
+        camera_key=cfg.camera_key,
+        library=library,
+        temporal=temporal,
+        loss=cfg.loss,
+        peak=cfg.peak,
+        sampling=FrameSampling(stride=cfg.stride, num_frames=cfg.num_frames),
+        state_dict={},
+        text_embeddings=torch.zeros(0),
+        train=dict(extra or {}),
+    )
+
+
+@dataclass
+class PreparedData:
+    train: list[LabelledEpisode]
+    val: list[LabelledEpisode]
+    library: Any
+    text_embeddings: torch.Tensor
+    info: dict
+
+
+def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> PreparedData:
+    """Open the dataset(s), read ground truth and the library, embed every episode once (cached)."""
+    from kisa_lerobot.data import SkillLibrary, open_dataset, read_annotations, read_skill_library
+    from kisa_lerobot.encoders.cache import EmbeddingCache
+    from kisa_lerobot.encoders.sampling import FrameSampling
+    from kisa_lerobot.pipeline.episodes import load_labelled_episodes, split_episodes
+
+    sampling = FrameSampling(stride=cfg.stride, num_frames=cfg.num_frames)
+    cache = EmbeddingCache(cfg.cache_dir) if cfg.cache_dir else None
+    ds = open_dataset(cfg.repo_id, root=cfg.dataset_root)
+    given = SkillLibrary.load(cfg.skill_library) if cfg.skill_library else None
+    truth = read_annotations(ds, given)  # NoAnnotationsError first: the clearer message
+    library = given if given is not None else read_skill_library(ds.root)
+    if cfg.val_root:
+        val_ds = open_dataset(None, root=cfg.val_root)
+        val_truth = read_annotations(val_ds, library)
+        if given is None:
+            check_library(library, read_skill_library(val_ds.root))
+        train_ids, val_ids = sorted(truth), sorted(val_truth)
+    else:
+        val_ds, val_truth = ds, truth
+        train_ids, val_ids = split_episodes(sorted(truth), cfg.val_fraction, cfg.loop.seed)
+    train = load_labelled_episodes(
+        ds, truth, vision_encoder, cfg.camera_key, sampling, cache, train_ids, cfg.loop.progress
+    )
+    val = load_labelled_episodes(
+        val_ds, val_truth, vision_encoder, cfg.camera_key, sampling, cache, val_ids, cfg.loop.progress
+    )
+    text = text_encoder.encode_texts(list(library.texts))
+    info = {
+        "dataset_root": str(Path(cfg.dataset_root).resolve()),
+        "dataset_repo_id": ds.repo_id,
+        "val_source": str(Path(cfg.val_root).resolve())
+        if cfg.val_root
+        else f"fraction {cfg.val_fraction} of dataset",
+        "val_episode_indices": [e.episode_index for e in val],
+    }
+    return PreparedData(train, val, library, text, info)
+
+
+def build_encoders(cfg, device: torch.device):
+    from kisa_lerobot.encoders.registry import make_text_encoder, make_vision_encoder
+
+    vision = make_vision_encoder(cfg.vision_encoder, cfg.vision_weights, cfg.image_size, device=str(device))
+    text = make_text_encoder(cfg.text_encoder, cfg.text_weights, device=str(device))
+    return vision, text
+
+
+def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> TrainResult:
+    """The whole ``kisa-train`` job; encoders can be passed in (tests, evaluation) to avoid reloading."""
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    out_dir = Path(cfg.output_dir)
+    if out_dir.exists() and not cfg.resume and any(out_dir.iterdir()):
+        raise FileExistsError(
+            f"{out_dir} already exists; pass resume=true to continue that run or choose another output_dir."
+        )
+    device = resolve_device(cfg.device)
+    if vision_encoder is None or text_encoder is None:
+        v, t = build_encoders(cfg, device)
+        vision_encoder, text_encoder = vision_encoder or v, text_encoder or t
+    data = prepare_training_data(cfg, vision_encoder, text_encoder)
+    template = make_template(cfg, vision_encoder, text_encoder, data.library, data.info)
+    return train_kisa(
+        data.train,
+        data.val,
+        data.text_embeddings,
+        template,
+        cfg.loop,
+        output_dir=out_dir,
+        resume=cfg.resume,
+        device=device,
+        peak_search=cfg.peak_search,
+    )
+
+
+def summarize(result: TrainResult) -> str:
+    last = result.history[-1] if result.history else {}
+    peak = result.checkpoint.peak
+    return (
+        f"step {result.step}: train loss {last.get('train_loss', float('nan')):.4f}, val loss "
+        f"{last.get('val_loss', float('nan')):.4f}, val F1@100 {last.get('val_f1_100', float('nan')):.3f}; "
+        f"peaks chosen on validation: distance={peak.distance}, prominence={peak.prominence}, "
+        f"smoothing={peak.smoothing} (val F1@100 {result.checkpoint.peak_selection.get('val_f1_100', np.nan):.3f})"
+    )

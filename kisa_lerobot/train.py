@@ -1,0 +1,22 @@
+"""``kisa-train``: train KISA's temporal module on a LeRobot dataset with ground-truth annotations.
+
+    python -m kisa_lerobot.train --dataset_root=outputs/playtable_demos/train \\
+        --output_dir=outputs/kisa/checkpoint --loop.steps=2000 --loop.batch_size=32
+
+The logic lives in ``kisa_lerobot.pipeline.training``; this module only parses the draccus config.
+"""
+
+import draccus
+
+from kisa_lerobot.pipeline.training import TrainConfig, run_training, summarize
+
+
+@draccus.wrap()
+def main(cfg: TrainConfig) -> None:
+    result = run_training(cfg)
+    print(summarize(result))
+    print(f"checkpoint: {cfg.output_dir} (sha256 {result.checkpoint.sha256})")
+
+
+if __name__ == "__main__":
+    main()

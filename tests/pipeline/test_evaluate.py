@@ -1,0 +1,82 @@
+"""kisa-eval on a tiny split: Table 1 and Table 3 files with a row per method, per-episode plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import draccus
+import matplotlib.image as mpimg
+import pytest
+from conftest import small_train_config
+
+from kisa_lerobot.annotate import AnnotateConfig
+from kisa_lerobot.baselines.ft import FTConfig
+from kisa_lerobot.pipeline.evaluation import EvalConfig, run_evaluation
+from kisa_lerobot.pipeline.training import TrainConfig
+
+
+@pytest.fixture(scope="module")
+def test_split(tmp_path_factory):
+    """A separate labelled split drawn from another seed (never seen in training or validation)."""
+    from kisa_lerobot.data import make_synthetic_dataset, write_annotated_dataset
+
+    root = tmp_path_factory.mktemp("test_split")
+    src, truth, lib = make_synthetic_dataset(
+        root / "src", num_episodes=3, segment_lengths=None, use_videos=False, seed=11, image_size=(48, 48)
+    )
+    return write_annotated_dataset(src, truth, lib, root / "labelled")
+
+
+def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text, tmp_path):
+    tcfg = small_train_config(labelled[3], tmp_path / "unused", tmp_path / "cache", steps=8)
+    cfg = EvalConfig(
+        test_root=str(test_split),
+        output_dir=str(tmp_path / "eval"),
+        train=tcfg,
+        seeds=[0, 1],
+        ft=FTConfig(width=32, steps=8, lr=3e-3, batch_frames=64),
+        max_plots=2,
+    )
+    out = run_evaluation(cfg, vision, text)
+    md = (tmp_path / "eval" / "table.md").read_text()
+    assert "## Table 1" in md and "## Table 3" in md
+    for row in (
+        "| KISA |",
+        "| FT- (frame-level fine-tune) |",
+        "| UVD |",
+        "| KTS |",
+        "| Raw efficientnet-lite0 similarity | n/a",
+    ):
+        assert row in md, row
+    for label in ("w/o monotonic alignment", "w/o history negatives", "w/o temporal module"):
+        assert label in md
+    with open(tmp_path / "eval" / "table.csv") as fh:
+        rows = {r["method"]: r for r in csv.DictReader(fh)}
+    assert len(rows) == 8
+    kisa = rows["KISA"]
+    assert kisa["runs"] == "2" and 0.0 <= float(kisa["f1_100_mean"]) <= 1.0 and float(kisa["top1_std"]) >= 0.0
+    assert rows["UVD"]["top1_mean"] == "n/a" and rows["UVD"]["runs"] == "1"
+    results = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert results["meta"]["test_episodes"] == 3
+    assert all(len(seed_rows) == 3 for seed_rows in results["methods"]["kisa"]["per_episode"])
+    assert len(list((tmp_path / "eval" / "checkpoints").iterdir())) == 4 * 2  # full + 3 ablations, 2 seeds
+    assert len(out["plots"]) == 4
+    for p in out["plots"]:
+        img = mpimg.imread(p)
+        assert img.shape[0] > 200 and img.shape[1] > 800
+    with pytest.raises(FileExistsError):
+        run_evaluation(cfg, vision, text)
+
+
+def test_command_configs_parse():
+    t = draccus.parse(TrainConfig, args=["--dataset_root=d", "--loop.steps=7", "--loss.use_monotonic=false"])
+    assert (
+        t.loop.steps == 7 and not t.loss.use_monotonic and t.loop.lr == 1e-4 and t.loop.weight_decay == 2e-5
+    )
+    e = draccus.parse(EvalConfig, args=["--test_root=t", "--train.dataset_root=d", "--seeds=[0,1,2]"])
+    assert e.seeds == [0, 1, 2] and e.train.dataset_root == "d"
+    a = draccus.parse(
+        AnnotateConfig, args=["--checkpoint=c", "--dataset_root=d", "--push_to_hub=true", "--repo_id=u/x"]
+    )
+    assert a.push_to_hub and a.repo_id == "u/x"

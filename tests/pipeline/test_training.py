@@ -1,0 +1,66 @@
+"""kisa-train: a few steps lower the loss, checkpoints round-trip exactly, resuming continues."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import torch
+from conftest import small_train_config
+
+from kisa_lerobot.model.temporal import TemporalModule
+from kisa_lerobot.pipeline.checkpoint import CONFIG_FILE, load_checkpoint
+from kisa_lerobot.pipeline.training import evaluate_loss, prepare_training_data, run_training
+
+
+def test_training_lowers_the_loss(trained, vision, text):
+    ckpt_dir, result, cfg = trained
+    data = prepare_training_data(cfg, vision, text)  # embeddings come from the cache now
+    torch.manual_seed(cfg.loop.seed)
+    untrained = TemporalModule(result.checkpoint.temporal)
+    episodes = data.train + data.val
+    before = evaluate_loss(untrained, episodes, data.text_embeddings, cfg.loss, 4, "cpu")
+    after = evaluate_loss(result.module, episodes, data.text_embeddings, cfg.loss, 4, "cpu")
+    assert after < 0.6 * before, (before, after)
+    losses = [h["val_loss"] for h in result.history]
+    assert losses[-1] < losses[0], losses
+
+
+def test_checkpoint_round_trip(trained):
+    ckpt_dir, result, cfg = trained
+    doc = json.loads((ckpt_dir / CONFIG_FILE).read_text())
+    assert doc["skill_library_sha256"] == result.checkpoint.library.sha256()
+    assert (
+        doc["vision_encoder"]["id"].startswith("efficientnet-lite0@")
+        and doc["vision_encoder"]["image_size"] == 64
+    )
+    assert doc["text_encoder"]["id"].startswith("minilm-l6-v2@")
+    assert doc["temporal"]["width"] == 32 and doc["step"] == 40
+    assert doc["peak_selection"]["val_episodes"] == 2  # chosen on the 2 validation episodes
+    assert not list(ckpt_dir.glob("*.pt")) and not list(ckpt_dir.glob("*.pkl"))
+
+    loaded = load_checkpoint(ckpt_dir)
+    assert loaded.peak == result.checkpoint.peak and loaded.step == 40
+    assert loaded.sha256 == result.checkpoint.sha256
+    module = loaded.build_module()
+    x = torch.randn(1, 23, loaded.temporal.input_dim, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        assert torch.equal(module(x), result.module.eval()(x))
+    assert torch.equal(loaded.text_embeddings, result.checkpoint.text_embeddings)
+
+
+def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(labelled, vision, text, tmp_path):
+    cache = tmp_path / "cache"
+    straight = run_training(small_train_config(labelled[3], tmp_path / "a", cache, steps=12), vision, text)
+    run_training(small_train_config(labelled[3], tmp_path / "b", cache, steps=6), vision, text)
+    shutil.copytree(tmp_path / "b", tmp_path / "b_at_6")
+    resumed = run_training(
+        small_train_config(labelled[3], tmp_path / "b", cache, steps=12, resume=True), vision, text
+    )
+    assert resumed.step == 12 and load_checkpoint(tmp_path / "b").step == 12
+    opt = load_checkpoint(tmp_path / "b", with_optimizer=True).optimizer_state
+    assert all(int(s["step"]) == 12 for s in opt["state"].values())
+    for k, v in straight.module.state_dict().items():
+        torch.testing.assert_close(resumed.module.state_dict()[k], v, rtol=1e-5, atol=1e-6)
+    assert [h["step"] for h in resumed.history] == [6, 10, 12]  # the 6-step run logged its end
+    assert load_checkpoint(tmp_path / "b_at_6").step == 6
