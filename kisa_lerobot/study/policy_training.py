@@ -1,0 +1,189 @@
+"""Train the study's policies with LeRobot's own ``lerobot-train`` (one subprocess per run).
+
+Why subprocesses: ``lerobot-train`` is the command users run, plugin discovery included (the
+lcbc / lisa distributions are found by their names, no extra flag), and each run gets a clean
+process (its own seed, logging, accelerate state). Runs are independent, so up to ``jobs`` of
+them go at once (one torch thread each); every run's stdout/stderr is kept in ``train.log``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+# method -> (policy type, extra lerobot-train flags, which dataset variant it trains on)
+METHODS: dict[str, tuple[str, tuple[str, ...], str]] = {
+    "lcbc": ("lcbc", (), "ground_truth"),
+    "lisa": ("lisa", ("--policy.skill_source=vq",), "ground_truth"),
+    "lisa_weak": ("lisa", ("--policy.skill_source=annotations",), "weak"),
+    "lisa_kisa": ("lisa", ("--policy.skill_source=annotations",), "kisa"),
+    "lisa_gt": ("lisa", ("--policy.skill_source=annotations",), "ground_truth"),
+}
+METHOD_LABELS = {
+    "lcbc": "LCBC",
+    "lisa": "LISA",
+    "lisa_weak": "LISA+weak (UVD+FT-)",
+    "lisa_kisa": "LISA+KISA",
+    "lisa_gt": "LISA+GT (oracle)",
+}
+
+
+class PolicyTrainingError(RuntimeError):
+    """``lerobot-train`` exited with an error; the message names its log."""
+
+
+@dataclass
+class PolicyRun:
+    method: str
+    seed: int
+    dataset_root: Path
+    repo_id: str
+    output_dir: Path  # lerobot-train's --output_dir (must not exist when a run starts)
+    steps: int
+    batch_size: int
+    device: str = "cpu"
+    save_freq: int | None = None
+    log_freq: int = 50
+    num_workers: int = 0
+    extra_args: list[str] = field(default_factory=list)
+
+    @property
+    def pretrained_dir(self) -> Path:
+        return self.output_dir / "checkpoints" / "last" / "pretrained_model"
+
+    @property
+    def log_path(self) -> Path:
+        return self.output_dir.parent / "train.log"
+
+    def command(self) -> list[str]:
+        if self.method not in METHODS:
+            raise ValueError(f"Unknown method {self.method!r}; choose from {sorted(METHODS)}.")
+        policy_type, flags, _ = METHODS[self.method]
+        return [
+            lerobot_train_executable(),
+            f"--policy.type={policy_type}",
+            *flags,
+            f"--dataset.repo_id={self.repo_id}",
+            f"--dataset.root={self.dataset_root}",
+            f"--output_dir={self.output_dir}",
+            f"--job_name={self.method}_seed{self.seed}",
+            f"--seed={self.seed}",
+            f"--steps={self.steps}",
+            f"--save_freq={self.save_freq or self.steps}",
+            f"--log_freq={self.log_freq}",
+            f"--batch_size={self.batch_size}",
+            f"--policy.device={self.device}",
+            f"--num_workers={self.num_workers}",
+            "--wandb.enable=false",
+            "--policy.push_to_hub=false",
+            *self.extra_args,
+        ]
+
+
+def lerobot_train_executable() -> str:
+    exe = Path(sys.executable).parent / "lerobot-train"
+    if exe.is_file():
+        return str(exe)
+    found = shutil.which("lerobot-train")
+    if not found:
+        raise FileNotFoundError(
+            "lerobot-train is not on PATH nor beside this Python; install lerobot[training] (uv sync)."
+        )
+    return found
+
+
+def default_device() -> str:
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def _env(threads: int) -> dict[str, str]:
+    return {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "WANDB_MODE": "disabled",
+        "OMP_NUM_THREADS": str(threads),
+        "MKL_NUM_THREADS": str(threads),
+        "TOKENIZERS_PARALLELISM": "false",
+    }
+
+
+def _start(run: PolicyRun, threads: int) -> subprocess.Popen:
+    if run.output_dir.exists():  # an interrupted run: lerobot-train refuses an existing output dir
+        shutil.rmtree(run.output_dir)
+    run.output_dir.parent.mkdir(parents=True, exist_ok=True)
+    log = open(run.log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed when the process ends)
+    log.write(" ".join(run.command()) + "\n")
+    log.flush()
+    proc = subprocess.Popen(
+        run.command(), stdout=log, stderr=subprocess.STDOUT, env=_env(threads), cwd=run.output_dir.parent
+    )
+    proc._kisa_log = log  # type: ignore[attr-defined]
+    return proc
+
+
+def _tail(path: Path, n: int = 40) -> str:
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return ""
+    keep = [ln for ln in lines if "Traceback" in ln or "Error" in ln or not ln.startswith(" ")]
+    return "\n".join(keep[-n:])
+
+
+def train_runs(
+    runs: Sequence[PolicyRun],
+    jobs: int = 1,
+    threads_per_job: int = 1,
+    on_done: Callable[[PolicyRun, float], None] | None = None,
+    progress: bool = True,
+) -> None:
+    """Run every ``lerobot-train`` in ``runs`` (``jobs`` at a time); ``on_done(run, seconds)`` is
+    called as each one finishes successfully. Raises ``PolicyTrainingError`` on the first failure
+    (after the runs already going have finished)."""
+    queue = list(runs)[::-1]
+    active: list[tuple[PolicyRun, subprocess.Popen, float]] = []
+    failures: list[str] = []
+    bar = tqdm(total=len(queue), desc="lerobot-train runs", unit="run", disable=not progress)
+    try:
+        while queue or active:
+            while queue and len(active) < max(1, jobs) and not failures:
+                run = queue.pop()
+                active.append((run, _start(run, threads_per_job), time.time()))
+            time.sleep(0.5)
+            still = []
+            for run, proc, t0 in active:
+                rc = proc.poll()
+                if rc is None:
+                    still.append((run, proc, t0))
+                    continue
+                proc._kisa_log.close()  # type: ignore[attr-defined]
+                bar.update()
+                if rc != 0 or not run.pretrained_dir.is_dir():
+                    failures.append(
+                        f"lerobot-train for {run.method} seed {run.seed} failed (exit {rc}); log {run.log_path}:\n"
+                        + _tail(run.log_path)
+                    )
+                elif on_done is not None:
+                    on_done(run, time.time() - t0)
+            active = still
+            if failures and not queue and not active:
+                break
+            if failures:
+                queue.clear()
+    finally:
+        for _, proc, _ in active:  # interrupted: do not leave orphans behind
+            proc.terminate()
+            proc.wait()
+        bar.close()
+    if failures:
+        raise PolicyTrainingError("\n\n".join(failures))

@@ -1,0 +1,83 @@
+"""The recipe end to end at tiny counts, its outputs, and that a second run does no work."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from conftest import run_recipe
+
+METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
+
+
+def _stage_dirs(root):
+    return sorted(p.parent for p in root.rglob("stage_config.json"))
+
+
+def test_recipe_produces_table_plot_and_records_every_stage(study_run):
+    root, proc = study_run
+    res = root / "results"
+    md = (res / "results.md").read_text()
+    for label in ("LCBC", "LISA+weak", "LISA+KISA", "LISA+GT"):
+        assert f"| {label}" in md
+    rows = list(csv.DictReader((res / "results.csv").open()))
+    assert [r["method"] for r in rows] == METHODS
+    for r in rows:
+        assert 0.0 <= float(r["avg_len_mean"]) <= 5.0 and int(r["num_seeds"]) == 1
+        srs = [float(r[f"sr{k}_mean"]) for k in range(1, 6)]
+        assert srs == sorted(srs, reverse=True)  # success at k can only fall with k
+    png = (res / "results.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+    stages = {str(d.relative_to(root)) for d in _stage_dirs(root)}
+    expected = {"demos/labelled", "demos/policy", "eval_chains", "kisa", "results"}
+    expected |= {f"policy_data/{v}" for v in ("ground_truth", "kisa", "weak")}
+    expected |= {f"{s}/{m}/seed0" for s in ("policies", "eval") for m in METHODS}
+    assert stages == expected
+    for d in _stage_dirs(root):
+        doc = json.loads((d / "stage_config.json").read_text())
+        assert (d / ".done").is_file() and doc["config"] and "finished" in doc, d
+
+    # each LISA variant trained (through lerobot-train) on its own annotated copy
+    for m, variant, source in (("lisa_kisa", "kisa", "annotations"), ("lisa", "ground_truth", "vq")):
+        train_cfg = json.loads(
+            (
+                root / "policies" / m / "seed0" / "train/checkpoints/last/pretrained_model/train_config.json"
+            ).read_text()
+        )
+        assert train_cfg["dataset"]["root"] == str(root / "policy_data" / variant / "data")
+        assert train_cfg["policy"]["skill_source"] == source
+    skills = json.loads((root / "policy_data/kisa/data/meta/skills.json").read_text())
+    assert "kisa" in json.dumps(skills)  # provenance of the KISA-annotated copy
+
+    # all evaluations on the same chains and env seeds
+    evals = [json.loads((root / "eval" / m / "seed0" / "result.json").read_text()) for m in METHODS]
+    assert {json.dumps([(c["tasks"], c["seed"]) for c in e["chains"]]) for e in evals}.__len__() == 1
+    assert all(e["num_chains"] == 2 and len(e["success_at"]) == 5 for e in evals)
+
+
+def test_second_run_skips_every_stage(study_run):
+    root, _ = study_run
+    before = {d: (d / ".done").stat().st_mtime_ns for d in _stage_dirs(root)}
+    proc = run_recipe(root, timeout=200)
+    assert "[run ]" not in proc.stdout, proc.stdout[-3000:]
+    assert proc.stdout.count("[skip]") == len(before)
+    assert {d: (d / ".done").stat().st_mtime_ns for d in _stage_dirs(root)} == before
+
+
+def test_changed_config_is_refused(study_run):
+    import subprocess
+    import sys
+
+    from conftest import RECIPE, REPO
+
+    root, _ = study_run
+    proc = subprocess.run(
+        [sys.executable, str(RECIPE), "--preset", "ci", f"--output_dir={root}", "--labelled_episodes=5"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=200,
+    )
+    assert proc.returncode != 0 and "was finished with a different config" in proc.stderr
+    assert "train_episodes" in proc.stderr  # the differing key is named

@@ -1,0 +1,85 @@
+"""Stage bookkeeping (skip / refuse / redo) and the Table-4 aggregation, on real objects."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from kisa_lerobot.study.results import bar_plot, markdown_table, summarise_methods, write_csv
+from kisa_lerobot.study.stages import Stage, StageConfigMismatchError, run_stage
+
+
+def test_stage_runs_once_refuses_other_config_and_redoes_interrupted(tmp_path):
+    calls = []
+
+    def work():
+        calls.append(1)
+        (tmp_path / "s" / "out.txt").write_text("x")
+        return {"n": len(calls), "path": tmp_path / "s" / "out.txt"}
+
+    cfg = {"episodes": 3, "names": ("a", "b")}
+    assert run_stage(Stage("s", tmp_path / "s", cfg), work, log=lambda _: None)["n"] == 1
+    again = run_stage(Stage("s", tmp_path / "s", dict(cfg)), work, log=lambda _: None)
+    assert again == {"n": 1, "path": str(tmp_path / "s" / "out.txt")} and len(calls) == 1
+    doc = json.loads((tmp_path / "s" / "stage_config.json").read_text())
+    assert doc["config"] == {"episodes": 3, "names": ["a", "b"]} and doc["wall_s"] >= 0
+
+    with pytest.raises(StageConfigMismatchError, match=r"episodes"):
+        run_stage(Stage("s", tmp_path / "s", {**cfg, "episodes": 4}), work, log=lambda _: None)
+
+    (tmp_path / "s" / ".done").unlink()  # interrupted after it started: redone
+    assert run_stage(Stage("s", tmp_path / "s", {**cfg, "episodes": 4}), work, log=lambda _: None)["n"] == 2
+
+
+def _eval_json(path, done: list[int]):
+    from kisa_lerobot.sim.playtable.evaluation import ChainRecord, summarise
+
+    records = [ChainRecord({}, ["open_drawer"] * 5, i, d, 10) for i, d in enumerate(done)]
+    summarise(records, 5, "chain", 180).to_json(path)
+    return path
+
+
+def test_table_mean_std_over_seeds_csv_and_plot(tmp_path):
+    outcomes = {
+        "lcbc": {0: [0, 1, 0, 0], 1: [1, 1, 0, 0], 2: [0, 0, 0, 0]},
+        "lisa_kisa": {0: [5, 3, 2, 1], 1: [4, 4, 1, 0], 2: [5, 2, 2, 2]},
+    }
+    files = {
+        m: {s: _eval_json(tmp_path / f"{m}_{s}.json", d) for s, d in per.items()}
+        for m, per in outcomes.items()
+    }
+    summaries = summarise_methods(files, {"lcbc": "LCBC", "lisa_kisa": "LISA+KISA"})
+    for s in summaries:
+        lens = [np.mean(d) for d in outcomes[s.method].values()]
+        sr2 = [100 * np.mean(np.array(d) >= 2) for d in outcomes[s.method].values()]
+        assert s.mean("avg_len") == pytest.approx(np.mean(lens))
+        assert s.std("avg_len") == pytest.approx(np.std(lens, ddof=1))
+        assert s.mean("sr2") == pytest.approx(np.mean(sr2))
+    md = markdown_table(summaries, "t", ["note"])
+    kisa = summaries[1]
+    assert f"| LISA+KISA | 3 | {kisa.mean('sr1'):.1f} ± {kisa.std('sr1'):.1f}%" in md and "- note" in md
+    rows = list(csv.DictReader(write_csv(summaries, tmp_path / "t.csv").open()))
+    assert float(rows[1]["avg_len_mean"]) == pytest.approx(kisa.mean("avg_len"), abs=1e-4)
+    png = bar_plot(summaries, tmp_path / "t.png").read_bytes()
+    assert png[:4] == b"\x89PNG"
+
+
+def test_lerobot_train_command_has_the_required_flags(tmp_path):
+    from kisa_lerobot.study.policy_training import PolicyRun
+
+    cmd = PolicyRun("lisa_kisa", 2, tmp_path / "d", "local/x", tmp_path / "o", 10, 4).command()
+    for flag in (
+        "--policy.type=lisa",
+        "--policy.skill_source=annotations",
+        "--seed=2",
+        "--num_workers=0",
+        "--wandb.enable=false",
+        "--policy.push_to_hub=false",
+        "--policy.device=cpu",
+    ):
+        assert flag in cmd
+    with pytest.raises(ValueError, match="Unknown method"):
+        PolicyRun("bc", 0, tmp_path, "x", tmp_path, 1, 1).command()
