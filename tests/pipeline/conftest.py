@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from pipeline_helpers import small_train_config
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -48,31 +49,6 @@ def labelled(tmp_path_factory):
         source, truth, library, root / "labelled", provenance=default_provenance(annotator="ground_truth")
     )
     return source, truth, library, labelled_root
-
-
-def small_train_config(labelled_root, output_dir, cache_dir, steps=30, **kw):
-    from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
-
-    loop = LoopConfig(
-        steps=steps, batch_size=4, lr=3e-3, seed=0, val_every=10, save_every=1000, progress=False
-    )
-    base = dict(
-        dataset_root=str(labelled_root),
-        camera_key="observation.images.top",
-        output_dir=str(output_dir),
-        cache_dir=str(cache_dir),
-        image_size=64,
-        num_frames=None,
-        num_layers=1,
-        num_heads=2,
-        width=32,
-        dropout=0.0,
-        val_fraction=0.25,
-        loop=loop,
-        device="cpu",
-    )
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 @pytest.fixture(scope="session")

@@ -147,7 +147,7 @@ def test_output_directory_exists(annotator, labelled, tmp_path):
 
 
 def test_training_on_a_dataset_without_annotations(labelled, vision, text, tmp_path):
-    from conftest import small_train_config
+    from pipeline_helpers import small_train_config
 
     cfg = small_train_config(labelled[0].root, tmp_path / "ckpt", tmp_path / "cache", steps=2)
     with pytest.raises(NoAnnotationsError, match="carries no annotations"):

@@ -8,7 +8,7 @@ import json
 import draccus
 import matplotlib.image as mpimg
 import pytest
-from conftest import small_train_config
+from pipeline_helpers import small_train_config
 
 from kisa_lerobot.annotate import AnnotateConfig
 from kisa_lerobot.baselines.ft import FTConfig

@@ -6,7 +6,7 @@ import json
 import shutil
 
 import torch
-from conftest import small_train_config
+from pipeline_helpers import small_train_config
 
 from kisa_lerobot.model.temporal import TemporalModule
 from kisa_lerobot.pipeline.checkpoint import CONFIG_FILE, load_checkpoint

@@ -5,15 +5,11 @@ run it) shared by the study tests: real Playtable demos, KISA training, annotati
 
 from __future__ import annotations
 
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-
-REPO = Path(__file__).resolve().parents[2]
-RECIPE = REPO / "recipes" / "train_lisa_kisa.py"
+from study_helpers import run_recipe
 
 
 @pytest.fixture(autouse=True)
@@ -25,28 +21,6 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
-
-
-def run_recipe(output_dir: Path, *extra: str, timeout: int = 400) -> subprocess.CompletedProcess:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(RECIPE),
-            "--preset",
-            "ci",
-            f"--output_dir={output_dir}",
-            "--progress=false",
-            *extra,
-        ],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-    assert proc.returncode == 0, proc.stdout[-4000:] + "\n" + proc.stderr[-6000:]
-    return proc
 
 
 @pytest.fixture(scope="session")

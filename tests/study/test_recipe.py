@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
-from conftest import run_recipe
+from study_helpers import run_recipe
 
 METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
 
@@ -69,7 +69,7 @@ def test_changed_config_is_refused(study_run):
     import subprocess
     import sys
 
-    from conftest import RECIPE, REPO
+    from study_helpers import RECIPE, REPO
 
     root, _ = study_run
     proc = subprocess.run(

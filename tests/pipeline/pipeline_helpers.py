@@ -1,0 +1,29 @@
+"""Helpers shared by the pipeline tests (a uniquely named module: every test folder has a conftest.py,
+so ``from conftest import ...`` would pick whichever folder's conftest was imported first)."""
+
+from __future__ import annotations
+
+
+def small_train_config(labelled_root, output_dir, cache_dir, steps=30, **kw):
+    from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
+
+    loop = LoopConfig(
+        steps=steps, batch_size=4, lr=3e-3, seed=0, val_every=10, save_every=1000, progress=False
+    )
+    base = dict(
+        dataset_root=str(labelled_root),
+        camera_key="observation.images.top",
+        output_dir=str(output_dir),
+        cache_dir=str(cache_dir),
+        image_size=64,
+        num_frames=None,
+        num_layers=1,
+        num_heads=2,
+        width=32,
+        dropout=0.0,
+        val_fraction=0.25,
+        loop=loop,
+        device="cpu",
+    )
+    base.update(kw)
+    return TrainConfig(**base)
