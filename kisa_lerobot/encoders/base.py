@@ -81,6 +81,24 @@ def resize_frames(
     return x[..., top : top + size, left : left + size]
 
 
+def normalized_pixels(
+    frames: torch.Tensor,
+    size: int,
+    mean: tuple[float, float, float],
+    std: tuple[float, float, float],
+    *,
+    center_crop: bool = False,
+    mode: str = "bilinear",
+) -> torch.Tensor:
+    """uint8 [B,H,W,3] -> float [B,3,size,size] scaled to [0,1], resized, then per-channel
+    normalised: the input recipe shared by the ImageNet-ResNet and CLIP-family backbones."""
+    x = frames.permute(0, 3, 1, 2).float() / 255.0
+    x = resize_frames(x, size, center_crop=center_crop, mode=mode)
+    m = torch.tensor(mean, device=x.device, dtype=x.dtype).view(1, 3, 1, 1)
+    s = torch.tensor(std, device=x.device, dtype=x.dtype).view(1, 3, 1, 1)
+    return (x - m) / s
+
+
 class VisionEncoder(ABC):
     """Frozen image backbone: uint8 frames [T,H,W,3] -> float32 features [T, dim]."""
 

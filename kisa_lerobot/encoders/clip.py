@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from kisa_lerobot.encoders.base import TextEncoder, VisionEncoder, file_digest, freeze, resize_frames
+from kisa_lerobot.encoders.base import TextEncoder, VisionEncoder, file_digest, freeze, normalized_pixels
 from kisa_lerobot.encoders.clip_resnet import CLIP_MEAN, CLIP_STD
 from kisa_lerobot.encoders.liv import load_clip_bpe_tokenizer
 
@@ -70,13 +70,11 @@ class CLIPVisionEncoder(VisionEncoder):
         self.dim = int(model.config.projection_dim)
         crop = "crop" if center_crop else "squash"
         self.name = f"clip@sha256-{_digest(path)}/{self.image_size}px-{crop}"
-        self._mean = torch.tensor(CLIP_MEAN, device=self.device).view(1, 3, 1, 1)
-        self._std = torch.tensor(CLIP_STD, device=self.device).view(1, 3, 1, 1)
 
     def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
-        x = frames.permute(0, 3, 1, 2).float() / 255.0
-        x = resize_frames(x, self.image_size, center_crop=self.center_crop, mode="bicubic")
-        return (x - self._mean) / self._std
+        return normalized_pixels(
+            frames, self.image_size, CLIP_MEAN, CLIP_STD, center_crop=self.center_crop, mode="bicubic"
+        )
 
     def _encode_batch(self, frames: torch.Tensor) -> torch.Tensor:
         out = self.model.get_image_features(

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from kisa_lerobot.encoders.base import TextEncoder, VisionEncoder, file_digest, freeze, resize_frames
+from kisa_lerobot.encoders.base import TextEncoder, VisionEncoder, file_digest, freeze, normalized_pixels
 from kisa_lerobot.encoders.clip_resnet import CLIP_MEAN, CLIP_STD, CLIPResNet, config_from_state_dict
 from kisa_lerobot.encoders.weights import load_state_dict_file, load_strict, strip_prefix, unwrap
 
@@ -58,13 +58,11 @@ class LIVVisionEncoder(VisionEncoder):
         self.dim = model.cfg.embed_dim
         crop = "crop" if center_crop else "squash"
         self.name = f"liv-rn@sha256-{file_digest(weights)}/{native}px-{crop}"
-        self._mean = torch.tensor(CLIP_MEAN, device=self.device).view(1, 3, 1, 1)
-        self._std = torch.tensor(CLIP_STD, device=self.device).view(1, 3, 1, 1)
 
     def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
-        x = frames.permute(0, 3, 1, 2).float() / 255.0
-        x = resize_frames(x, self.image_size, center_crop=self.center_crop, mode="bicubic")
-        return (x - self._mean) / self._std
+        return normalized_pixels(
+            frames, self.image_size, CLIP_MEAN, CLIP_STD, center_crop=self.center_crop, mode="bicubic"
+        )
 
     def _encode_batch(self, frames: torch.Tensor) -> torch.Tensor:
         return self.model.encode_image(self.preprocess(frames))

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from kisa_lerobot.encoders.base import VisionEncoder, file_digest, freeze, resize_frames
+from kisa_lerobot.encoders.base import VisionEncoder, file_digest, freeze, normalized_pixels
 from kisa_lerobot.encoders.weights import (
     WeightsMismatchError,
     load_state_dict_file,
@@ -99,14 +99,12 @@ class TorchvisionResNetEncoder(VisionEncoder):
         )
         crop = "crop" if center_crop else "squash"
         self.name = f"{self.family}-resnet{depth}@sha256-{file_digest(path)}/{self.image_size}px-{crop}"
-        self._mean = torch.tensor(IMAGENET_MEAN, device=self.device).view(1, 3, 1, 1)
-        self._std = torch.tensor(IMAGENET_STD, device=self.device).view(1, 3, 1, 1)
 
     def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
         """uint8 [B,H,W,3] -> normalised float [B,3,S,S] exactly as fed to the network."""
-        x = frames.permute(0, 3, 1, 2).float() / 255.0
-        x = resize_frames(x, self.image_size, center_crop=self.center_crop)
-        return (x - self._mean) / self._std
+        return normalized_pixels(
+            frames, self.image_size, IMAGENET_MEAN, IMAGENET_STD, center_crop=self.center_crop
+        )
 
     def _encode_batch(self, frames: torch.Tensor) -> torch.Tensor:
         return self.model(self.preprocess(frames))
