@@ -264,8 +264,8 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
     shards = [open_dataset(f"{cfg.repo_id}_{p.name}", root=p) for p in shard_paths]
     merged_dir = work / "merged"
     shutil.rmtree(merged_dir, ignore_errors=True)
-    merged = merge_datasets(shards, output_repo_id=f"{cfg.repo_id}_{split}", output_dir=merged_dir)
-    merged = open_dataset(f"{cfg.repo_id}_{split}", root=merged_dir)
+    merge_datasets(shards, output_repo_id=f"{cfg.repo_id}_{split}", output_dir=merged_dir)
+    merged = open_dataset(f"{cfg.repo_id}_{split}", root=merged_dir)  # reopened with the pyav backend
     summaries = []
     for p in shard_paths:
         summaries += json.loads((p / EPISODES_META_FILE).read_text(encoding="utf-8"))
