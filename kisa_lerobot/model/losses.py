@@ -9,6 +9,8 @@ temperature. For a sampled *anchor* frame ``i`` of true skill ``l_i`` in true se
    other skill of the library (a superset of the skills other demonstrations show, and the set the
    annotator must discriminate at inference); with ``"batch"`` only skills that appear in *other*
    demonstrations of the batch (the paper's wording), which is weaker when batches are small.
+   This term needs no re-encoding, so it is taken over EVERY valid frame of the batch, not only the
+   sampled anchors (the anchors bound the cost of terms 2 and 3).
 2. **Mismatched history** — InfoNCE over visual candidates for the text ``psi(l_i)``: the positive
    ``v_i`` against ``v'`` = the module's output at the current frame ``x_i`` appended to a wrong history,
    re-encoded through the module: (a) the first ``i`` frames of another demonstration whose skill at
@@ -176,8 +178,14 @@ def _encode_extensions(
     pos = 0
     while pos < len(order):
         longest = int(sizes[order[pos]])
-        chunk = order[pos : pos + max(1, frames_per_forward // (total + longest))]
-        pos += len(chunk)
+        # a pass pads every sequence to its longest one: take only sequences longer than half of it,
+        # so padding never doubles the work (reversed clips range from 2 frames to a whole segment)
+        room = max(1, frames_per_forward // (total + longest))
+        end = pos + 1
+        while end < len(order) and end - pos < room and 2 * int(sizes[order[end]]) > longest:
+            end += 1
+        chunk = order[pos:end]
+        pos = end
         r = torch.zeros(len(chunk), longest, dtype=torch.long)
         c = torch.zeros(len(chunk), longest, dtype=torch.long)
         for j, n in enumerate(chunk):
@@ -209,7 +217,7 @@ def kisa_loss(
     """KISA loss of one batch. ``text_embeddings`` [S, Dt] is the frozen skill library (row = skill
     index). Returns ``loss`` (to backpropagate), ``contrastive``, the enabled terms among
     ``skill_nce`` / ``history_nce`` / ``reversal_nce`` / ``monotonic``, and ``skill_accuracy`` (top-1 of
-    the anchors over the library, detached). ``generator`` (CPU) drives anchor and negative sampling."""
+    every valid frame over the library, detached). ``generator`` (CPU) drives anchor and negative sampling."""
     if text_embeddings.ndim != 2:
         raise ValueError(f"text_embeddings must be [S, Dt], got {tuple(text_embeddings.shape)}.")
     num_skills = text_embeddings.shape[0]
@@ -232,20 +240,23 @@ def kisa_loss(
     out: dict[str, Tensor] = {}
     contrastive = torch.zeros((), device=device)
 
-    sims = v_anchor @ text.T
-    out["skill_accuracy"] = (sims.argmax(dim=1) == labels).float().mean().detach()
+    # The wrong-skill term needs no re-encoding, so it covers every valid frame, not only the anchors.
+    valid = ~batch.padding_mask
+    frame_rows = torch.nonzero(valid)[:, 0]
+    frame_labels = batch.skill_index[valid]
+    sims = v[valid] @ text.T
+    out["skill_accuracy"] = (sims.argmax(dim=1) == frame_labels).float().mean().detach()
     if config.use_skill_negatives:
         allowed = torch.ones_like(sims, dtype=torch.bool)
         if config.skill_negatives == "batch":
             present = torch.zeros(batch.batch_size, num_skills, dtype=torch.bool, device=device)
-            valid = ~batch.padding_mask
-            present[torch.nonzero(valid)[:, 0], batch.skill_index[valid]] = True
+            present[frame_rows, frame_labels] = True
             same = batch.episode_ids[:, None] == batch.episode_ids[None, :]
             other = (present[None, :, :] & ~same.to(device)[:, :, None]).any(dim=1)
-            allowed = other[rows_d]
-        allowed[torch.arange(len(labels), device=device), labels] = True
+            allowed = other[frame_rows]
+        allowed[torch.arange(len(frame_labels), device=device), frame_labels] = True
         logits = (sims / config.temperature).masked_fill(~allowed, float("-inf"))
-        out["skill_nce"] = F.cross_entropy(logits, labels)
+        out["skill_nce"] = F.cross_entropy(logits, frame_labels)
         contrastive = contrastive + out["skill_nce"]
 
     specs: list[tuple[int, int, Tensor, Tensor]] = []  # (prefix row, prefix length, appended rows, cols)
@@ -292,7 +303,6 @@ def kisa_loss(
 
     total = contrastive
     if config.use_monotonic:
-        valid = ~batch.padding_mask
         pred = (v * text[batch.skill_index.clamp(min=0)]).sum(-1)
         out["monotonic"] = F.mse_loss(pred[valid], monotonic_targets(batch)[valid])
         total = total + config.alpha * out["monotonic"]

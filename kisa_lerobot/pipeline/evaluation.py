@@ -80,6 +80,9 @@ class EvalConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     ablations: list[str] = field(default_factory=lambda: list(ABLATIONS))
+    # seeds of the ablation trainings (Table 3); None = the same seeds as full KISA. Fewer seeds make
+    # the ablation affordable on a CPU: it costs one training per ablation and seed.
+    ablation_seeds: list[int] | None = None
     ft: FTConfig = field(default_factory=FTConfig)
     uvd: UVDConfig = field(default_factory=UVDConfig)
     kts: KTSConfig = field(default_factory=KTSConfig)
@@ -129,6 +132,8 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         _ablation_config(cfg.train, a)  # unknown names fail before any work
     if not cfg.seeds:
         raise ValueError("seeds is empty; give at least one training seed, e.g. --seeds='[0,1,2]'.")
+    if cfg.ablation_seeds is not None and cfg.ablations and not cfg.ablation_seeds:
+        raise ValueError("ablation_seeds is empty; give at least one seed, or ablations='[]' to skip them.")
     out = Path(cfg.output_dir)
     if out.exists() and any(out.iterdir()) and not cfg.overwrite:
         raise FileExistsError(f"{out} already exists; choose another output_dir or pass --overwrite=true.")
@@ -163,7 +168,8 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         name = "KISA" if variant == "kisa" else f"KISA {ABLATION_LABELS[variant]}"
         res = results[variant] = MethodResult(name, "table1" if variant == "kisa" else "ablation")
         vcfg = _ablation_config(tcfg, variant)
-        for seed in tqdm(cfg.seeds, desc=f"{variant} seeds", disable=not tcfg.loop.progress):
+        seeds = cfg.seeds if variant == "kisa" or cfg.ablation_seeds is None else cfg.ablation_seeds
+        for seed in tqdm(seeds, desc=f"{variant} seeds", disable=not tcfg.loop.progress):
             template = make_template(
                 vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}
             )
@@ -249,6 +255,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         "train_episodes": len(data.train),
         "val_episodes": len(data.val),
         "seeds": list(cfg.seeds),
+        "ablation_seeds": list(cfg.seeds if cfg.ablation_seeds is None else cfg.ablation_seeds),
         "vision_encoder": vision_encoder.name,
         "text_encoder": text_encoder.name,
         "sampling": sampling.id,
@@ -317,7 +324,8 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
         "# KISA keyframe and skill annotation — evaluation",
         "",
         f"Test split `{meta['test_root']}`: {meta['test_episodes']} episodes; trained on {meta['train_episodes']} "
-        f"episodes, peaks chosen on {meta['val_episodes']} validation episodes; seeds {meta['seeds']}; "
+        f"episodes, peaks chosen on {meta['val_episodes']} validation episodes; seeds {meta['seeds']} "
+        f"(ablations: {meta.get('ablation_seeds', meta['seeds'])}); "
         f"{meta['steps']} steps; encoders `{meta['vision_encoder']}` / `{meta['text_encoder']}`; sampling `{meta['sampling']}`.",
         "Figures: mean over test episodes per run, then mean ± std over runs (seeds). @100 = the paper's "
         "protocol (videos resampled to 100 frames, ±2 frames, one-to-one matching); native = native frames "

@@ -35,6 +35,7 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
         output_dir=str(tmp_path / "eval"),
         train=tcfg,
         seeds=[0, 1],
+        ablation_seeds=[1],
         ft=FTConfig(width=32, steps=8, lr=3e-3, batch_frames=64),
         max_plots=2,
     )
@@ -57,10 +58,12 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
     kisa = rows["KISA"]
     assert kisa["runs"] == "2" and 0.0 <= float(kisa["f1_100_mean"]) <= 1.0 and float(kisa["top1_std"]) >= 0.0
     assert rows["UVD"]["top1_mean"] == "n/a" and rows["UVD"]["runs"] == "1"
+    ablation_rows = [r for r in rows.values() if r["group"] == "ablation"]
+    assert len(ablation_rows) == 3 and all(r["runs"] == "1" for r in ablation_rows)
     results = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert results["meta"]["test_episodes"] == 3
     assert all(len(seed_rows) == 3 for seed_rows in results["methods"]["kisa"]["per_episode"])
-    assert len(list((tmp_path / "eval" / "checkpoints").iterdir())) == 4 * 2  # full + 3 ablations, 2 seeds
+    assert len(list((tmp_path / "eval" / "checkpoints").iterdir())) == 2 + 3  # full: 2 seeds, ablations: 1
     assert len(out["plots"]) == 4
     for p in out["plots"]:
         img = mpimg.imread(p)
