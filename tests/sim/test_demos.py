@@ -79,11 +79,11 @@ def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypa
     real_write = demos._write_shard
     calls = []
 
-    def interrupted(records, cfg_, path):
+    def interrupted(records, cfg_, path, **kw):
         calls.append(path.name)
         if path.name == "shard_00001":
             raise KeyboardInterrupt  # the run dies while writing the second train shard
-        real_write(records, cfg_, path)
+        real_write(records, cfg_, path, **kw)
 
     monkeypatch.setattr(demos, "_write_shard", interrupted)
     with pytest.raises(KeyboardInterrupt):
@@ -93,7 +93,9 @@ def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypa
     assert not (tmp_path / "demos" / "train").exists()
 
     calls.clear()
-    monkeypatch.setattr(demos, "_write_shard", lambda r, c, p: (calls.append(p.name), real_write(r, c, p)))
+    monkeypatch.setattr(
+        demos, "_write_shard", lambda r, c, p, **kw: (calls.append(p.name), real_write(r, c, p, **kw))
+    )
     paths = generate_demos(cfg)
     assert calls == ["shard_00001", "shard_00000"]  # resumed train shard 1, then the test split
     assert set(paths) == {"train", "test"}
@@ -120,7 +122,16 @@ def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypa
             [ds[int(i)]["observation.environment_state"].numpy() for i in range(*episode_range(ds, ep))]
         )
         np.testing.assert_allclose(states, direct.environment_state, atol=1e-6)
+        # every recorded frame is in the video, in order (lossy AV1: close, not equal)
+        lo, hi = episode_range(ds, ep)
+        for t in (0, (hi - lo) // 2, hi - lo - 1):
+            decoded = ds[lo + t][demos.STATIC_KEY].numpy().transpose(1, 2, 0) * 255
+            assert np.abs(decoded - direct.static[t]).mean() < 6.0, (ep, t)
     env.close()
+    # image stats (0-1, per channel) from the sampled, strided frames agree with the frames themselves
+    stats = ds.meta.stats[demos.STATIC_KEY]
+    assert stats["mean"].shape == (3, 1, 1) and stats["std"].shape == (3, 1, 1)
+    np.testing.assert_allclose(stats["mean"].ravel(), direct.static.mean(axis=(0, 1, 2)) / 255, atol=0.05)
     assert ds.meta.tasks is not None and len(ds.meta.tasks) >= 1
     assert (tmp_path / "demos" / "contact_sheet.png").stat().st_size > 10_000
 

@@ -14,13 +14,16 @@ the result does not depend on the number of workers.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +35,12 @@ STATIC_KEY = "observation.images.static"
 GRIPPER_KEY = "observation.images.gripper"
 SPLIT_IDS = {"train": 0, "test": 1}
 EPISODES_META_FILE = "meta/playtable_episodes.json"
-VIDEO_PRESET = 12  # libsvtav1 speed preset: 12 encodes ~20% faster than LeRobot's default at 128 px
+VIDEO_PRESET = 12  # libsvtav1 speed preset (LeRobot's default); 13 saves nothing measurable at 128 px
+# Keyframe interval. With LeRobot's default GOP of 2, SVT-AV1 takes ~1.55 ms CPU per camera frame; with 4,
+# ~1.2 ms (8: ~0.9). A random single-frame read with pyav then costs ~3.7 instead of ~3.2 ms (opening the
+# container dominates it); sequential (streaming) reads are unaffected.
+VIDEO_GOP = 4
+STATS_SIDE = 32  # image stats of an episode use a pixel grid of at most ~32 px a side (see _video_stats)
 
 
 @dataclass
@@ -101,8 +109,18 @@ def _contains_excluded(tasks: list[str], exclude: frozenset[tuple[str, ...]]) ->
     return False
 
 
+def _add_cpu(cpu: dict[str, float] | None, stage: str, t0: float) -> float:
+    """Add the CPU seconds (all threads) since `t0` to `cpu[stage]`; returns the clock. No-op for None."""
+    if cpu is None:
+        return 0.0
+    t = time.process_time()
+    cpu[stage] = cpu.get(stage, 0.0) + t - t0
+    return t
+
+
 def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
-    """Run the experts through one sampled chain; raise DemoFailedError if any subtask fails."""
+    """Run the experts through one sampled chain; raise DemoFailedError if any subtask fails.
+    With `env.unwrapped.stage_cpu` set to a dict, the CPU time of each stage accumulates there."""
     from kisa_lerobot.sim.playtable.chains import sample_chain
     from kisa_lerobot.sim.playtable.experts import make_expert
 
@@ -116,8 +134,11 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
     else:
         raise DemoFailedError(f"could not draw a {length}-task chain avoiding the excluded compositions")
 
-    obs, info = env.reset(seed=seed, options={"initial_state": state, "tasks": tasks})
     base = env.unwrapped
+    cpu = base.stage_cpu
+    t = time.process_time() if cpu is not None else 0.0
+    obs, info = env.reset(seed=seed, options={"initial_state": state, "tasks": tasks})
+    _add_cpu(cpu, "reset", t)
     frames: dict[str, list] = {"static": [], "gripper": [], "state": [], "env": [], "action": []}
 
     def record(o, action):
@@ -132,8 +153,11 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
     for k, task in enumerate(tasks):
         expert = make_expert(task, rng)
         for _ in range(cfg.max_steps_per_task):
+            t = time.process_time() if cpu is not None else 0.0
             action = expert.act(base)
+            t = _add_cpu(cpu, "expert", t)
             record(obs, action)
+            _add_cpu(cpu, "record", t)
             obs, _, _, _, info = env.step(action)
             if info["subtask_index"] > k:
                 break
@@ -186,65 +210,201 @@ def dataset_features(cfg: DemoConfig) -> dict:
     return features
 
 
-def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path) -> None:
+def _video_stats(frames: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Per-channel stats (0-255 units) of an episode's frames, by LeRobot's own non-streaming recipe
+    (`sample_indices` frames, `get_feature_stats` over channels) on a pixel grid strided to <= STATS_SIDE
+    px a side, as LeRobot's `auto_downsample_height_width` strides large images. They only feed policy
+    normalisation; every pixel of every frame (LeRobot's streaming recipe) costs ~1.6 ms a 128 px frame."""
+    from lerobot.datasets.compute_stats import get_feature_stats, sample_indices
+
+    h, w = frames[0].shape[:2]
+    step = max(1, max(h, w) // STATS_SIDE)
+    sampled = np.stack([frames[i][::step, ::step] for i in sample_indices(len(frames))])
+    return get_feature_stats(sampled.transpose(0, 3, 1, 2), axis=(0, 2, 3), keepdims=True)
+
+
+def encode_video(frames: list[np.ndarray], path: Path, fps: int, encoder, encoder_threads=None) -> None:
+    """Encode RGB uint8 [H, W, 3] frames to `path` with a LeRobot `VideoEncoderConfig`'s codec options,
+    as LeRobot's encoder thread does (explicit pts in 1/fps units), without its PIL round trip."""
+    import av
+
+    h, w = frames[0].shape[:2]
+    time_base = Fraction(1, fps)  # not stream.time_base: the mp4 muxer changes that once it starts
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream(
+            encoder.vcodec, fps, options=encoder.get_codec_options(encoder_threads, as_strings=True)
+        )
+        stream.pix_fmt = encoder.pix_fmt
+        stream.width, stream.height = w, h
+        stream.time_base = time_base
+        for i, image in enumerate(frames):
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+            frame.pts, frame.time_base = i, time_base
+            container.mux(stream.encode(frame))
+        container.mux(stream.encode())
+
+
+class EpisodeVideoEncoder:
+    """Encodes each camera's frames of an episode in one pass at `save_episode`, in the calling thread.
+
+    It takes the place of LeRobot's `StreamingVideoEncoder` in `DatasetWriter` (same methods, installed
+    through `LeRobotDataset._build_streaming_encoder`), which here cost about twice the CPU of the encoding
+    itself: exact 5000-bin histograms of every pixel of every frame for the stats, a PIL conversion, a
+    queue and a Python thread per camera. It also drops frames once its queue stays full for 0.1 s, which a
+    loaded machine can cause; this one cannot drop frames. A shard worker owns one core, so encoding in
+    its own thread loses nothing. Frames are kept by reference until the episode is encoded: the caller
+    must not modify them (our records are stacked arrays nobody writes to)."""
+
+    def __init__(self, fps: int, rgb_encoder, encoder_threads: int | None = None, cpu: dict | None = None):
+        self.fps, self.rgb_encoder, self.encoder_threads = fps, rgb_encoder, encoder_threads
+        self.cpu = cpu  # a dict: CPU seconds of "encode <camera>" and "video_stats" accumulate there
+        self._frames: dict[str, list[np.ndarray]] | None = None
+        self._temp_dir: Path | None = None
+
+    def start_episode(self, video_keys: list[str], temp_dir: Path, depth_video_keys=None) -> None:
+        if depth_video_keys:
+            raise ValueError(
+                f"EpisodeVideoEncoder encodes RGB cameras only, got depth keys {depth_video_keys}."
+            )
+        self._frames = {k: [] for k in video_keys}
+        self._temp_dir = Path(temp_dir)
+
+    def feed_frame(self, video_key: str, image: np.ndarray) -> None:
+        if self._frames is None:
+            raise RuntimeError(
+                "No active episode: DatasetWriter calls start_episode() on an episode's first frame."
+            )
+        self._frames[video_key].append(image)
+
+    def finish_episode(self) -> dict[str, tuple[Path, dict | None]]:
+        """{video_key: (mp4 path in its own temp dir, stats or None)}, as StreamingVideoEncoder returns."""
+        if self._frames is None:
+            raise RuntimeError("No active episode to finish.")
+        frames_by_key, self._frames = self._frames, None
+        results = {}
+        for key, frames in frames_by_key.items():
+            path = Path(tempfile.mkdtemp(dir=self._temp_dir)) / f"{key.replace('/', '_')}_episode.mp4"
+            t = time.process_time()
+            encode_video(frames, path, self.fps, self.rgb_encoder, self.encoder_threads)
+            t = _add_cpu(self.cpu, f"encode {key.rsplit('.', 1)[-1]}", t)
+            results[key] = (path, _video_stats(frames) if len(frames) >= 2 else None)
+            _add_cpu(self.cpu, "video_stats", t)
+        return results
+
+    def cancel_episode(self) -> None:
+        self._frames = None
+
+    def close(self) -> None:
+        self._frames = None
+
+
+@contextlib.contextmanager
+def _no_image_embedding(ds):
+    """Skip LeRobot's `embed_images` while `ds` (with no image features) writes episodes.
+
+    LeRobot 0.6.1's DatasetWriter runs it on every episode: a per-row `datasets.map` (~0.65 ms a frame,
+    a tenth of a demo frame's CPU) that only changes image columns. LeRobot's own
+    `dataset_tools._write_parquet` skips it when there are no image keys; this applies the same guard."""
+    from lerobot.datasets import dataset_writer
+
+    original = dataset_writer.embed_images
+    if not ds.meta.image_keys:
+        dataset_writer.embed_images = lambda dataset: dataset
+    try:
+        yield
+    finally:
+        dataset_writer.embed_images = original
+
+
+def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu: dict | None = None) -> None:
+    """Write one shard's episodes as a LeRobot dataset at `path` (atomically: built beside, renamed).
+    With `cpu` a dict, the CPU seconds of each writing stage accumulate there."""
     from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from kisa_lerobot.sim.playtable.chains import chain_instruction
+    class DemoDataset(LeRobotDataset):
+        @staticmethod
+        def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
+            return EpisodeVideoEncoder(fps, rgb_encoder, encoder_threads, cpu=cpu)
+
     from kisa_lerobot.sim.playtable.env import CONTROL_HZ
 
+    clock = time.process_time()
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
     try:
-        ds = LeRobotDataset.create(
+        ds = DemoDataset.create(
             repo_id=f"{cfg.repo_id}_{path.name}",
             fps=CONTROL_HZ,
             features=dataset_features(cfg),
             root=tmp / "dataset",
             robot_type="playtable_hand",
             use_videos=True,
-            # frames go straight into the encoder (no PNG round trip); SVT-AV1's fastest presets
-            rgb_encoder=RGBEncoderConfig(preset=VIDEO_PRESET),
+            # frames go straight into the encoder (no PNG round trip), encoded once per episode
+            rgb_encoder=RGBEncoderConfig(preset=VIDEO_PRESET, g=VIDEO_GOP),
             streaming_encoding=True,
         )
-        for rec in records:
-            task = chain_instruction(rec.tasks)
-            for t in range(rec.length):
-                frame = {
-                    STATIC_KEY: rec.static[t],
-                    "observation.state": rec.state[t],
-                    "observation.environment_state": rec.environment_state[t],
-                    "action": rec.action[t],
-                    "task": task,
-                }
-                if rec.gripper is not None:
-                    frame[GRIPPER_KEY] = rec.gripper[t]
-                ds.add_frame(frame)
-            ds.save_episode(parallel_encoding=False)  # shards already run one per core
+        clock = _add_cpu(cpu, "dataset create", clock)
+        with _no_image_embedding(ds):
+            for rec in records:
+                clock = _add_episode(ds, rec, cpu, clock)
         ds.finalize()
         (tmp / "dataset" / EPISODES_META_FILE).write_text(
             json.dumps([r.summary() for r in records], indent=1), encoding="utf-8"
         )
         os.replace(tmp / "dataset", path)
+        _add_cpu(cpu, "finalize", clock)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str]) -> str:
+def _add_episode(ds, rec: EpisodeRecord, cpu: dict | None, clock: float) -> float:
+    from kisa_lerobot.sim.playtable.chains import chain_instruction
+
+    task = chain_instruction(rec.tasks)
+    for t in range(rec.length):
+        frame = {
+            STATIC_KEY: rec.static[t],
+            "observation.state": rec.state[t],
+            "observation.environment_state": rec.environment_state[t],
+            "action": rec.action[t],
+            "task": task,
+        }
+        if rec.gripper is not None:
+            frame[GRIPPER_KEY] = rec.gripper[t]
+        ds.add_frame(frame)
+    clock = _add_cpu(cpu, "add_frame", clock)
+    ds.save_episode(parallel_encoding=False)  # shards already run one per core
+    return _add_cpu(cpu, "save_episode", clock)
+
+
+def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str]) -> dict:
+    """Generate and write one shard; returns {"path", "frames", "episodes", "cpu": {stage: seconds}}:
+    the CPU time (all threads of this worker) of every stage, for benchmarks/bench_demos.py."""
+    c0 = time.process_time()
     cfg, split, shard, indices, path = job
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("LP_NUM_THREADS", "1")
+    os.environ.setdefault("SVT_LOG", "2")  # SVT-AV1: warnings and errors only, not ~25 lines per video
+    import lerobot.datasets.lerobot_dataset  # noqa: F401  (imported here so its cost counts as start-up)
     import torch
 
     torch.set_num_threads(1)
     from kisa_lerobot.sim.playtable.env import PlaytableEnv
 
+    t = time.process_time()
+    cpu = {"worker start": t - c0}
     env = PlaytableEnv(static_size=cfg.static_size, gripper_camera=cfg.gripper_camera)
+    env.stage_cpu = cpu
     try:
         records = [generate_with_retries(env, cfg, split, i) for i in indices]
     finally:
         env.close()
-    _write_shard(records, cfg, Path(path))
-    return path
+    cpu["generate (total)"] = time.process_time() - t
+    t = time.process_time()
+    _write_shard(records, cfg, Path(path), cpu=cpu)
+    cpu["write (total)"] = time.process_time() - t
+    frames = sum(r.length for r in records)
+    return {"path": path, "frames": frames, "episodes": len(records), "cpu": cpu}
 
 
 def _shard_jobs(cfg: DemoConfig, split: str, num_episodes: int, work: Path) -> Iterator[tuple]:
@@ -293,8 +453,11 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
     return out
 
 
-def generate_split(cfg: DemoConfig, split: str, num_episodes: int) -> Path | None:
-    """Generate (or finish generating) one split; returns the dataset directory."""
+def generate_split(
+    cfg: DemoConfig, split: str, num_episodes: int, timings: list[dict] | None = None
+) -> Path | None:
+    """Generate (or finish generating) one split; returns the dataset directory. `timings`, if given,
+    receives each generated shard's CPU stage times (see _shard_worker) and one {"merge_annotate": ...}."""
     out = Path(cfg.output_dir) / split
     if num_episodes <= 0:
         return None
@@ -308,23 +471,32 @@ def generate_split(cfg: DemoConfig, split: str, num_episodes: int) -> Path | Non
     if todo:
         if cfg.workers > 1 and len(todo) > 1:
             with mp.get_context("spawn").Pool(min(cfg.workers, len(todo))) as pool:
-                for _ in pool.imap_unordered(_shard_worker, todo):
+                for result in pool.imap_unordered(_shard_worker, todo):
+                    if timings is not None:
+                        timings.append(result)
                     bar.update()
         else:
             for job in todo:
-                _shard_worker(job)
+                result = _shard_worker(job)
+                if timings is not None:
+                    timings.append(result)
                 bar.update()
     bar.close()
-    return _merge_and_annotate(cfg, split, [Path(j[-1]) for j in jobs], out)
+    c, w = time.process_time(), time.perf_counter()
+    merged = _merge_and_annotate(cfg, split, [Path(j[-1]) for j in jobs], out)
+    if timings is not None:
+        timings.append({"merge_annotate": {"cpu": time.process_time() - c, "wall": time.perf_counter() - w}})
+    return merged
 
 
-def generate_demos(cfg: DemoConfig) -> dict[str, Path]:
+def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[str, Path]:
+    """Generate every split of `cfg` (resuming any interrupted one); `timings`: see generate_split."""
     if cfg.min_tasks < 1 or cfg.max_tasks < cfg.min_tasks:
         raise ValueError(f"need 1 <= min_tasks <= max_tasks, got {cfg.min_tasks}..{cfg.max_tasks}")
     Path(cfg.output_dir).mkdir(parents=True, exist_ok=True)
     paths = {}
     for split, n in (("train", cfg.train_episodes), ("test", cfg.test_episodes)):
-        path = generate_split(cfg, split, n)
+        path = generate_split(cfg, split, n, timings)
         if path is not None:
             paths[split] = path
     if cfg.contact_sheet and "train" in paths:

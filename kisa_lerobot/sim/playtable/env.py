@@ -16,6 +16,7 @@ start and now, and then moves on, as CALVIN's evaluation does.
 from __future__ import annotations
 
 import os
+import time
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless rendering
@@ -77,6 +78,52 @@ def euler_to_quat(e: np.ndarray) -> np.ndarray:
     )
 
 
+class Cameras:
+    """The env's cameras rendered through one offscreen GL context and one MjrContext, each read back at
+    its exact size into a fresh array. Pixel-identical to one `mujoco.Renderer` per camera, ~5% less CPU
+    (no context switch, one flip copy instead of two) and half the GL memory."""
+
+    def __init__(self, model: mujoco.MjModel, sizes: dict[str, tuple[int, int]]):
+        self.model = model
+        self._mjr = None
+        gl_context = getattr(mujoco, "GLContext", None)  # absent when MUJOCO_GL disables rendering
+        if gl_context is None:
+            raise mujoco.FatalError("no OpenGL backend is enabled")
+        self._gl = gl_context(model.vis.global_.offwidth, model.vis.global_.offheight)
+        self._gl.make_current()
+        self._mjr = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr)
+        self._scene = mujoco.MjvScene(model, maxgeom=10000)  # mujoco.Renderer's default
+        self._option = mujoco.MjvOption()
+        self._views = {}
+        for name, (h, w) in sizes.items():
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            cam.fixedcamid = model.camera(name).id
+            self._views[name] = (cam, mujoco.MjrRect(0, 0, w, h), np.empty((h, w, 3), np.uint8))
+
+    def render(self, data: mujoco.MjData, name: str) -> np.ndarray:
+        cam, rect, buf = self._views[name]
+        self._gl.make_current()
+        mujoco.mjv_updateScene(
+            self.model, data, self._option, None, cam, mujoco.mjtCatBit.mjCAT_ALL.value, self._scene
+        )
+        mujoco.mjr_render(rect, self._scene, self._mjr)
+        mujoco.mjr_readPixels(buf, None, rect, self._mjr)
+        return buf[::-1].copy()  # OpenGL rows run bottom-up
+
+    def close(self) -> None:
+        """Free the MjrContext while its GL context is current, then the GL context."""
+        if self._mjr is not None:
+            with self._gl.as_current():
+                self._mjr.free()
+            self._gl.free()
+        self._mjr = None
+
+    def __del__(self):
+        self.close()
+
+
 class PlaytableEnv(gym.Env):
     """CALVIN-like tabletop: drawer, sliding door, button + LED, switch + lightbulb, three blocks."""
 
@@ -102,7 +149,9 @@ class PlaytableEnv(gym.Env):
         self.render_mode = render_mode
         self._models: dict[tuple, tuple[mujoco.MjModel, dict]] = {}
         self._geom_key: tuple | None = None
-        self._renderers: list = []
+        self._cameras: Cameras | None = None
+        # Benchmarks set this to {} to accumulate CPU seconds (all threads) per stage of step(); None = off.
+        self.stage_cpu: dict[str, float] | None = None
         self._load_model({c: S.BlockGeometry() for c in BLOCKS})
 
         self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
@@ -145,19 +194,17 @@ class PlaytableEnv(gym.Env):
         self._geom_key = key
         self._close_renderers()
         if self.render_images:
-            h, w = self.static_size
+            sizes = {"static": self.static_size}
+            if self.gripper_camera:
+                sizes["gripper"] = (84, 84)
             try:
-                self._static_renderer = mujoco.Renderer(self.model, h, w)
-            except mujoco.FatalError as e:
+                self._cameras = Cameras(self.model, sizes)
+            except (mujoco.FatalError, ImportError) as e:
                 raise RuntimeError(
                     f"MuJoCo could not create an offscreen OpenGL context ({e}). Set MUJOCO_GL=egl (or osmesa) "
                     f"before mujoco is first imported (now MUJOCO_GL={os.environ.get('MUJOCO_GL')!r}), or pass "
                     "render=False for physics only."
                 ) from e
-            self._renderers = [self._static_renderer]
-            if self.gripper_camera:
-                self._gripper_renderer = mujoco.Renderer(self.model, 84, 84)
-                self._renderers.append(self._gripper_renderer)
 
     @staticmethod
     def _index(m: mujoco.MjModel) -> dict:
@@ -209,9 +256,9 @@ class PlaytableEnv(gym.Env):
         return ids
 
     def _close_renderers(self) -> None:
-        for r in self._renderers:
-            r.close()
-        self._renderers = []
+        if self._cameras is not None:
+            self._cameras.close()
+        self._cameras = None
 
     def close(self) -> None:
         self._close_renderers()
@@ -265,7 +312,9 @@ class PlaytableEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise ValueError(f"Playtable action contains non-finite values: {a.tolist()}.")
         a = np.clip(a, -1.0, 1.0)
+        t = self._lap(None, 0.0)
         self._apply_action(a)
+        t = self._lap("physics", t)
         self._steps += 1
         just_done = False
         if self._tasks and self._subtask_index < len(self._tasks):
@@ -277,6 +326,7 @@ class PlaytableEnv(gym.Env):
                 self._subtask_index += 1
                 self._start_info = now
                 just_done = True
+        self._lap("oracle", t)
         success = bool(self._tasks) and self._subtask_index == len(self._tasks)
         truncated = self.max_episode_steps is not None and self._steps >= self.max_episode_steps
         return (
@@ -289,6 +339,15 @@ class PlaytableEnv(gym.Env):
 
     def render(self):
         return self._render_static()
+
+    def _lap(self, stage: str | None, t0: float) -> float:
+        """Add the CPU time since `t0` to `stage_cpu[stage]` and return the clock (no-op when off)."""
+        if self.stage_cpu is None:
+            return 0.0
+        t = time.process_time()
+        if stage is not None:
+            self.stage_cpu[stage] = self.stage_cpu.get(stage, 0.0) + t - t0
+        return t
 
     # ------------------------------------------------------------------ task tracking
     def task_description(self) -> str:
@@ -503,21 +562,21 @@ class PlaytableEnv(gym.Env):
         )
 
     def _render_static(self) -> np.ndarray:
-        r = self._static_renderer
-        r.update_scene(self.data, camera="static")
-        return r.render()
+        return self._cameras.render(self.data, "static")
 
     def _obs(self) -> dict:
+        t = self._lap(None, 0.0)
         obs = {
             "agent_pos": self.robot_obs().astype(np.float32),
             "environment_state": self.scene_obs().astype(np.float32),
         }
+        t = self._lap("state_obs", t)
         if self.render_images:
             pix = {"static": self._render_static()}
+            t = self._lap("render_static", t)
             if self.gripper_camera:
-                r = self._gripper_renderer
-                r.update_scene(self.data, camera="gripper")
-                pix["gripper"] = r.render()
+                pix["gripper"] = self._cameras.render(self.data, "gripper")
+                self._lap("render_gripper", t)
             obs["pixels"] = pix
         return obs
 
