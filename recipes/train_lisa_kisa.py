@@ -18,9 +18,23 @@ outputs and a ``.done`` marker last; a rerun skips finished stages and refuses t
   e. eval/<method>/seed<k>: all on the same chains and env seeds, CALVIN protocol (5-chains);
   f. results: results.md (Table-4 style, mean ± std over seeds), results.csv, results.png.
 
-Runtime. ``--preset quick`` measured 13 min 30 s here (2 cores shared with other jobs): demos
-1.3 min, KISA 1.8 min, annotation 0.25 min, 15 lerobot-train runs 6.6 min (2 at a time, ~47 s
-each of which ~19 s is process start-up), 15 evaluations of 10 chains 3.5 min.
+Policy training on CPU (small presets). Measured on the quick preset's data: LeRobot's map-style
+dataset costs ~4-8 ms per sample for a 10-frame history window (``datasets`` copies the feature
+schema on every column access), the model update ~10x less; ``--dataset.streaming=true`` (one
+fork-started loader worker) reads parquet sequentially into a 1000-frame shuffle buffer at ~0.3-1
+ms per sample, so the small presets stream (local shuffle only; the full preset stays map-style).
+All runs of a stage go through one warm server (``kisa_lerobot.study.warm_train``) that imports
+LeRobot and MiniLM once and forks a child per run calling LeRobot's own ``lerobot_train.main()``
+with the recorded argv, instead of paying 20-30 s of start-up per run. The small presets use a
+state-only history (``--policy.action_history=false``): with 40 demos a decision transformer that
+sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
+0.15, mean action 0.23; state-only 0.10 both ways).
+
+Runtime. ``--preset quick`` measured 11 min 32 s here (2 cores shared with other jobs): demos
+1.5 min, KISA 0.7 min, annotation 0.3 min, 15 lerobot-train runs of 300 x 64 samples 7.9 min (2 at
+a time; LCBC ~35 s, LISA ~60 s each, start-up < 1 s), 15 evaluations of 10 chains 1.1 min. Every
+run writes its own figures to ``wall_times.json``. At these counts no method completes a subtask
+yet (40 demos over 34 tasks); LISA+GT needed ~200 demos and 1500 steps for a first success.
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
@@ -78,8 +92,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_seeds=1,
         policy_steps=2,
         policy_batch_size=8,
+        policy_lr=1e-3,
+        skill_predictor_lr=1e-3,
+        train_streaming=True,
+        policy_action_history=False,
         train_jobs=2,
-        train_num_workers=0,
+        train_num_workers=1,
         eval_chains=2,
         eval_envs=2,
     ),
@@ -101,10 +119,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_num_frames=50,
         weak_ft_steps=300,
         policy_seeds=3,
-        policy_steps=120,
-        policy_batch_size=32,
+        policy_steps=300,
+        policy_batch_size=64,
+        policy_lr=1e-3,
+        skill_predictor_lr=1e-3,
+        train_streaming=True,
+        policy_action_history=False,
         train_jobs=2,
-        train_num_workers=0,
+        train_num_workers=1,
         eval_chains=10,
         eval_envs=2,
     ),
@@ -128,6 +150,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_seeds=3,
         policy_steps=20000,
         policy_batch_size=128,
+        policy_lr=1e-4,
+        skill_predictor_lr=1e-5,
+        train_streaming=False,
+        policy_action_history=True,
         train_jobs=1,
         train_num_workers=4,
         eval_chains=1000,
@@ -173,6 +199,16 @@ class StudyConfig:
     policy_seeds: int | None = None
     policy_steps: int | None = None
     policy_batch_size: int | None = None
+    policy_lr: float | None = None
+    """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 1e-3 to learn in few steps)."""
+    skill_predictor_lr: float | None = None
+    """LISA's skill-predictor lr (paper 1e-5, i.e. 10x below the policy's; the small presets use 1e-3,
+    since at 1e-5 the high level barely moves in a few hundred steps)."""
+    policy_action_history: bool | None = None
+    """Past actions as decision-transformer tokens (paper: True). The small presets use False: with
+    40 demos the model copies its previous action (teacher-forced action MSE 0.03 vs 0.15 free-running)."""
+    train_streaming: bool | None = None
+    """lerobot-train --dataset.streaming (small presets: ~10x cheaper data loading on CPU, local shuffle)."""
     train_jobs: int | None = None
     train_num_workers: int | None = None
     eval_chains: int | None = None
@@ -475,7 +511,7 @@ def _needed_variants(methods: list[str]) -> set[str]:
 
 def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, dict[int, Path]]:
     """d. Every (method, seed) with lerobot-train; finished runs are skipped."""
-    from kisa_lerobot.study.policy_training import METHODS, PolicyRun, train_runs
+    from kisa_lerobot.study.policy_training import METHODS, PolicyRun, train_runs, train_runs_warm
 
     runs, stages, out = [], {}, {m: {} for m in r.methods}
     for m in r.methods:
@@ -493,6 +529,10 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 device=r.device,
                 log_freq=max(1, min(50, r.policy_steps // 4)),
                 num_workers=r.train_num_workers,
+                lr=r.policy_lr,
+                skill_predictor_lr=r.skill_predictor_lr,
+                streaming=r.train_streaming,
+                action_history=r.policy_action_history,
             )
             conf = {"command": run.command()[1:]}
             stage = Stage(f"policies/{m}/seed{seed}", d, conf)
@@ -511,7 +551,8 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 {"pretrained_model": str(run.pretrained_dir), "train_s": round(seconds, 1)}
             )
 
-        train_runs(runs, jobs=r.train_jobs, threads_per_job=1, on_done=done, progress=r.progress)
+        launch = train_runs_warm if r.device == "cpu" else train_runs
+        launch(runs, jobs=r.train_jobs, threads_per_job=1, on_done=done, progress=r.progress)
     return out
 
 

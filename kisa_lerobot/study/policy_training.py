@@ -53,6 +53,16 @@ class PolicyRun:
     save_freq: int | None = None
     log_freq: int = 50
     num_workers: int = 0
+    lr: float | None = None
+    """Low-level / LCBC learning rate (None: the policy's default, paper 1e-4)."""
+    skill_predictor_lr: float | None = None
+    """LISA's skill-predictor learning rate (None: the policy's default, paper 1e-5)."""
+    action_history: bool | None = None
+    """Past actions as decision-transformer tokens (None: the policy's default, True as in the paper)."""
+    streaming: bool = False
+    """Read the dataset through LeRobot's StreamingLeRobotDataset (needs num_workers >= 1): sequential
+    parquet reads plus a 1000-frame shuffle buffer, ~10x cheaper per sample on CPU than map-style
+    random access with a history window; the shuffle is only local, so use it for small datasets."""
     extra_args: list[str] = field(default_factory=list)
 
     @property
@@ -67,6 +77,22 @@ class PolicyRun:
         if self.method not in METHODS:
             raise ValueError(f"Unknown method {self.method!r}; choose from {sorted(METHODS)}.")
         policy_type, flags, _ = METHODS[self.method]
+        if self.streaming and self.num_workers < 1:
+            raise ValueError(
+                "streaming=True needs num_workers >= 1 (LeRobot shards a streaming dataset over its loader "
+                "workers; with 0 workers it yields nothing)."
+            )
+        tuned = [f"--policy.optimizer_lr={self.lr}"] if self.lr is not None else []
+        if policy_type == "lisa" and self.skill_predictor_lr is not None:
+            tuned.append(f"--policy.skill_predictor_lr={self.skill_predictor_lr}")
+        if self.action_history is not None:
+            tuned.append(f"--policy.action_history={str(self.action_history).lower()}")
+        if self.streaming:
+            tuned.append("--dataset.streaming=true")
+        if self.num_workers > 0 and self.device == "cpu":
+            # LeRobot's default "spawn" re-imports torch + LeRobot in every loader worker (tens of
+            # seconds here); the CPU-only parent holds no CUDA state, so fork is safe and instant.
+            tuned.append("--dataloader_multiprocessing_context=fork")
         return [
             lerobot_train_executable(),
             f"--policy.type={policy_type}",
@@ -84,6 +110,7 @@ class PolicyRun:
             f"--num_workers={self.num_workers}",
             "--wandb.enable=false",
             "--policy.push_to_hub=false",
+            *tuned,
             *self.extra_args,
         ]
 
@@ -118,12 +145,8 @@ def _env(threads: int) -> dict[str, str]:
 
 
 def _start(run: PolicyRun, threads: int) -> subprocess.Popen:
-    if run.output_dir.exists():  # an interrupted run: lerobot-train refuses an existing output dir
-        shutil.rmtree(run.output_dir)
-    run.output_dir.parent.mkdir(parents=True, exist_ok=True)
-    log = open(run.log_path, "w", encoding="utf-8")  # noqa: SIM115 (closed when the process ends)
-    log.write(" ".join(run.command()) + "\n")
-    log.flush()
+    _prepare(run)
+    log = open(run.log_path, "a", encoding="utf-8")  # noqa: SIM115 (closed when the process ends)
     proc = subprocess.Popen(
         run.command(), stdout=log, stderr=subprocess.STDOUT, env=_env(threads), cwd=run.output_dir.parent
     )
@@ -138,6 +161,81 @@ def _tail(path: Path, n: int = 40) -> str:
         return ""
     keep = [ln for ln in lines if "Traceback" in ln or "Error" in ln or not ln.startswith(" ")]
     return "\n".join(keep[-n:])
+
+
+def _failure(run: PolicyRun, rc: int) -> str:
+    return (
+        f"lerobot-train for {run.method} seed {run.seed} failed (exit {rc}); log {run.log_path}:\n"
+        + _tail(run.log_path)
+    )
+
+
+def _prepare(run: PolicyRun) -> None:
+    """A fresh output dir (lerobot-train refuses an existing one) and the log headed by the command."""
+    if run.output_dir.exists():  # an interrupted run
+        shutil.rmtree(run.output_dir)
+    run.output_dir.parent.mkdir(parents=True, exist_ok=True)
+    run.log_path.write_text(" ".join(run.command()) + "\n", encoding="utf-8")
+
+
+def train_runs_warm(
+    runs: Sequence[PolicyRun],
+    jobs: int = 1,
+    threads_per_job: int = 1,
+    on_done: Callable[[PolicyRun, float], None] | None = None,
+    progress: bool = True,
+) -> None:
+    """``train_runs`` through one warm server (``kisa_lerobot.study.warm_train``): LeRobot and MiniLM
+    are imported once and every run is a forked child calling ``lerobot_train.main()`` with the same
+    argv as the ``lerobot-train`` command. CPU runs only (see that module)."""
+    import json
+    import signal
+
+    runs = list(runs)
+    for run in runs:
+        _prepare(run)
+    spec = {
+        "jobs": jobs,
+        "runs": [
+            {"argv": run.command()[1:], "log": str(run.log_path), "cwd": str(run.output_dir.parent)}
+            for run in runs
+        ],
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kisa_lerobot.study.warm_train"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        env=_env(threads_per_job),
+        text=True,
+        start_new_session=True,  # its forked children share its process group: one killpg ends all
+        cwd=str(Path(__file__).resolve().parents[2]),
+    )
+    failures: list[str] = []
+    bar = tqdm(total=len(runs), desc="lerobot-train runs (warm)", unit="run", disable=not progress)
+    try:
+        proc.stdin.write(json.dumps(spec))
+        proc.stdin.close()
+        for line in proc.stdout:
+            try:
+                msg = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            run = runs[int(msg["index"])]
+            bar.update()
+            if msg["rc"] != 0 or not run.pretrained_dir.is_dir():
+                failures.append(_failure(run, msg["rc"]))
+            elif on_done is not None:
+                on_done(run, float(msg["seconds"]))
+        rc = proc.wait()
+        if rc != 0 and not failures:
+            failures.append(f"The warm training server exited with {rc} before finishing every run.")
+    finally:
+        if proc.poll() is None:  # interrupted: do not leave orphans behind
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait()
+        bar.close()
+    if failures:
+        raise PolicyTrainingError("\n\n".join(failures))
 
 
 def train_runs(
@@ -169,10 +267,7 @@ def train_runs(
                 proc._kisa_log.close()  # type: ignore[attr-defined]
                 bar.update()
                 if rc != 0 or not run.pretrained_dir.is_dir():
-                    failures.append(
-                        f"lerobot-train for {run.method} seed {run.seed} failed (exit {rc}); log {run.log_path}:\n"
-                        + _tail(run.log_path)
-                    )
+                    failures.append(_failure(run, rc))
                 elif on_done is not None:
                     on_done(run, time.time() - t0)
             active = still

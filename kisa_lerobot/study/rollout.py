@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from kisa_lerobot.sim.playtable.chain_policies import LeRobotPolicyAdapter
-from kisa_lerobot.sim.playtable.state import SymbolicState
+from kisa_lerobot.sim.playtable.state import ACTION_DIM, SymbolicState
 
 INSTRUCTION_MODES = ("chain", "subtask")
 Chain = tuple[SymbolicState, list[str]]
@@ -81,6 +81,29 @@ class SlotPolicies(LeRobotPolicyAdapter):
         self.policies = list(policies)
         self.preprocessor = preprocessor
         self.postprocessor = postprocessor
+
+    def act(self, obs: dict[str, Any], instructions: list[str]):
+        """Actions for the slots that run a chain; a parked slot (the evaluator passes it an empty
+        instruction once the chain queue is empty) gets a zero action without calling its policy,
+        whose instruction check would otherwise stop the evaluation as soon as the slots finish at
+        different times (i.e. as soon as some policy succeeds at something)."""
+        import numpy as np
+
+        live = [i for i, text in enumerate(instructions) if text]
+        if len(live) == len(instructions):
+            return super().act(obs, instructions)
+        actions = np.zeros((len(instructions), ACTION_DIM), dtype=np.float32)
+        if live:
+            sub = SlotPolicies([self.policies[i] for i in live], self.preprocessor, self.postprocessor)
+            actions[live] = sub.act(_rows(obs, live), [instructions[i] for i in live])
+        return actions
+
+
+def _rows(obs: Any, rows: list[int]) -> Any:
+    """The given rows of a (possibly nested) batched observation."""
+    if isinstance(obs, dict):
+        return {k: _rows(v, rows) for k, v in obs.items()}
+    return obs[rows]
 
 
 class CheckpointChainPolicy(SlotPolicies):

@@ -24,6 +24,9 @@ class LCBCConfig(HistoryWindowConfig, PreTrainedConfig):
     n_heads: int = 4
     n_layers: int = 2
     dropout: float = 0.1
+    action_history: bool = True
+    """Past actions as tokens of the decision transformer (paper). False = a state-only history window,
+    which avoids copying the previous action when demonstrations are few (the small study presets)."""
     text_encoder: str = "minilm"
     """Frozen instruction encoder (MiniLM, 384-d, bundled offline)."""
 

@@ -44,6 +44,7 @@ class LCBCPolicy(PreTrainedPolicy):
             n_heads=config.n_heads,
             n_layers=config.n_layers,
             dropout=config.dropout,
+            action_tokens=config.action_history,
         )
         self.history = RolloutHistory(config.context_length)
 

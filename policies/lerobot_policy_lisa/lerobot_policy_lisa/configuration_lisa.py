@@ -41,8 +41,13 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     policy_layers: int = 1
     skill_predictor_layers: int = 1
     dropout: float = 0.1
+    action_history: bool = True
+    """Past actions as tokens of the decision transformer (paper). False = a state-only history window,
+    which avoids copying the previous action when demonstrations are few (the small study presets)."""
     text_encoder: str = "minilm"
-    max_instruction_tokens: int = 32
+    max_instruction_tokens: int = 64
+    """MiniLM tokens of the instruction the skill predictor reads; a 5-task Playtable chain instruction
+    is ~40 tokens, so 32 would cut off its last task(s)."""
 
     num_codes: int = 20
     code_dim: int = 16

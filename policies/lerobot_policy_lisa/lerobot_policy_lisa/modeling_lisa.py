@@ -145,6 +145,7 @@ class LISAPolicy(PreTrainedPolicy):
             n_heads=config.n_heads,
             n_layers=config.policy_layers,
             dropout=config.dropout,
+            action_tokens=config.action_history,
         )
         self.history = RolloutHistory(config.context_length)
         self._current: torch.Tensor | None = None  # per env row: skill index [B] or code [B, code_dim]

@@ -1,0 +1,95 @@
+"""Run many ``lerobot-train`` invocations from one warm process: import once, fork per run.
+
+Why: on a small CPU machine each fresh ``lerobot-train`` process spends 20-30 s importing torch,
+LeRobot, transformers and loading the frozen MiniLM before its first step; the quick study preset
+trains 15 policies, so start-up alone would eat minutes of its budget. Here one server process
+pays that once (no torch computation runs in it, so forking is safe), then forks a child per run
+that calls LeRobot's own ``lerobot_train.main()`` with the run's argv, exactly what the
+``lerobot-train`` console script does (plugin discovery included). Each child is still a separate
+process with its own seed, logging and accelerate state, and writes its own ``train.log``.
+
+Protocol: the parent sends one JSON document on stdin, ``{"jobs": N, "runs": [{"argv": [...],
+"log": path, "cwd": path}, ...]}``; the server prints one JSON line per finished run,
+``{"index": i, "rc": exit_code, "seconds": s}``, and stops starting new runs after the first
+failure (``{"stop": true}`` on stdin is not needed: closing stdin is enough).
+
+CPU only: a parent that never touched CUDA can fork safely, but we keep GPU runs on plain
+subprocesses (their start-up is negligible next to hours of training).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+
+def _preload() -> None:
+    import torch
+
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    import lerobot.scripts.lerobot_train  # noqa: F401
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    from kisa_lerobot.policy_common.text import _load_minilm
+
+    _load_minilm()  # weights only: the children share them copy-on-write
+
+
+def _child(run: dict) -> None:
+    """In the forked child: redirect output to the run's log and run LeRobot's training entry point."""
+    fd = os.open(run["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
+    sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
+    os.chdir(run["cwd"])
+    sys.argv = ["lerobot-train", *run["argv"]]
+    code = 0
+    try:
+        from lerobot.scripts.lerobot_train import main
+
+        main()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    except BaseException:
+        import traceback
+
+        traceback.print_exc()
+        code = 1
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(code)
+
+
+def serve() -> None:
+    spec = json.loads(sys.stdin.read())
+    _preload()
+    jobs = max(1, int(spec.get("jobs", 1)))
+    queue = list(enumerate(spec["runs"]))[::-1]
+    active: dict[int, tuple[int, float]] = {}  # pid -> (index, start time)
+    failed = False
+    while queue or active:
+        while queue and len(active) < jobs and not failed:
+            index, run = queue.pop()
+            pid = os.fork()
+            if pid == 0:
+                _child(run)
+            active[pid] = (index, time.time())
+        if not active:
+            break
+        pid, status = os.wait()
+        if pid not in active:
+            continue
+        index, t0 = active.pop(pid)
+        rc = os.waitstatus_to_exitcode(status)
+        failed = failed or rc != 0
+        print(json.dumps({"index": index, "rc": rc, "seconds": round(time.time() - t0, 2)}), flush=True)
+
+
+if __name__ == "__main__":
+    serve()
