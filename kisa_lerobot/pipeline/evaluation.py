@@ -134,6 +134,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         raise ValueError("seeds is empty; give at least one training seed, e.g. --seeds='[0,1,2]'.")
     if cfg.ablation_seeds is not None and cfg.ablations and not cfg.ablation_seeds:
         raise ValueError("ablation_seeds is empty; give at least one seed, or ablations='[]' to skip them.")
+    ablation_seeds = list(cfg.seeds if cfg.ablation_seeds is None else cfg.ablation_seeds)
     out = Path(cfg.output_dir)
     if out.exists() and any(out.iterdir()) and not cfg.overwrite:
         raise FileExistsError(f"{out} already exists; choose another output_dir or pass --overwrite=true.")
@@ -168,7 +169,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         name = "KISA" if variant == "kisa" else f"KISA {ABLATION_LABELS[variant]}"
         res = results[variant] = MethodResult(name, "table1" if variant == "kisa" else "ablation")
         vcfg = _ablation_config(tcfg, variant)
-        seeds = cfg.seeds if variant == "kisa" or cfg.ablation_seeds is None else cfg.ablation_seeds
+        seeds = cfg.seeds if variant == "kisa" else ablation_seeds
         for seed in tqdm(seeds, desc=f"{variant} seeds", disable=not tcfg.loop.progress):
             template = make_template(
                 vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}
@@ -255,7 +256,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         "train_episodes": len(data.train),
         "val_episodes": len(data.val),
         "seeds": list(cfg.seeds),
-        "ablation_seeds": list(cfg.seeds if cfg.ablation_seeds is None else cfg.ablation_seeds),
+        "ablation_seeds": ablation_seeds,
         "vision_encoder": vision_encoder.name,
         "text_encoder": text_encoder.name,
         "sampling": sampling.id,
