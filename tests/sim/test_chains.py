@@ -167,3 +167,54 @@ def test_deterministic_and_exclusion():
 def test_chain_instruction():
     text = C.chain_instruction(["open_drawer", "turn_on_led"])
     assert text == f"{TASKS['open_drawer'].instruction}, then {TASKS['turn_on_led'].instruction}"
+
+
+def test_articulated_task_set_chains():
+    from kisa_lerobot.sim.playtable.tasks import task_set
+
+    tasks = task_set("articulated")
+    assert len(tasks) == 8 and len({TASKS[t].category for t in tasks}) == 3
+    chains = C.sample_chains(60, seed=4, tasks=tasks)
+    assert chains == C.sample_chains(60, seed=4, tasks=tasks)
+    used = Counter()
+    for state, chain in chains:
+        assert len(chain) == 5 and set(chain) <= set(tasks)
+        cats = [TASKS[t].category for t in chain]
+        assert all(a != b for a, b in zip(cats, cats[1:], strict=False))  # 3 categories: no immediate repeat
+        assert C.is_valid_chain(state, chain, tasks=tasks)
+        used.update(chain)
+    assert set(used) == set(tasks)  # every articulated task is drawn
+    # CALVIN's distinct-category rule still applies to the full task set, and a chain with a task
+    # outside the subset is not valid for it
+    state, chain = next((s, c) for s, c in C.sample_chains(10, seed=0) if not set(c) <= set(tasks))
+    assert len({TASKS[t].category for t in chain}) == 5
+    assert C.is_valid_chain(state, chain) and not C.is_valid_chain(state, chain, tasks=tasks)
+    assert C.sample_chains(5, seed=1) == C.sample_chains(5, seed=1, tasks=tuple(TASKS))
+
+
+def test_task_set_errors():
+    from kisa_lerobot.sim.playtable.tasks import task_set
+
+    with pytest.raises(ValueError, match="articulated"):
+        task_set("doors")
+    with pytest.raises(ValueError, match="open_the_drawer"):
+        C.sample_chain(np.random.default_rng(0), 2, tasks=["open_the_drawer"])
+
+
+def test_skill_library_of_a_task_set():
+    from kisa_lerobot.sim.playtable.tasks import SKILLS, skill_index_of_task, skill_library, task_set
+
+    lib = skill_library(task_set("articulated"))
+    assert [s.name for s in lib.skills] == [
+        "slider_door_right",
+        "slider_door_left",
+        "open_drawer",
+        "close_drawer",
+        "turn_on_lightbulb",
+        "turn_off_lightbulb",
+        "turn_on_led",
+        "turn_off_led",
+    ]
+    assert skill_index_of_task("close_drawer", task_set("articulated")) == 3
+    assert skill_index_of_task("close_drawer") == SKILLS.index("close_drawer")
+    assert skill_library() == skill_library(task_set("all"))

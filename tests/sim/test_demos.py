@@ -155,3 +155,28 @@ def test_two_workers_give_the_same_episodes(tmp_path):
             assert (s["tasks"], s["keyframes"], s["seed"]) == (direct.tasks, direct.keyframes, direct.seed)
     finally:
         env.close()
+
+
+def test_articulated_perturbed_demos(tmp_path):
+    """A task subset with DART-style execution: chains draw only from the subset, the library holds
+    only its skills, the ground truth indexes that library, and generation stays seeded."""
+    from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
+    from kisa_lerobot.sim.playtable.env import PlaytableEnv
+    from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library, task_set
+
+    tasks = task_set("articulated")
+    cfg = small_config(
+        tmp_path, test_episodes=0, task_set="articulated", perturb_actions=0.3, contact_sheet=False
+    )
+    paths = generate_demos(cfg)
+    assert read_skill_library(paths["train"]) == skill_library(tasks)
+    summaries = json.loads((paths["train"] / demos.EPISODES_META_FILE).read_text())
+    ann = read_annotations(open_dataset(None, root=paths["train"]))
+    env = PlaytableEnv(static_size=48, gripper_camera=False)
+    for ep, s in enumerate(summaries):
+        assert set(s["tasks"]) <= set(tasks)
+        assert [seg.skill for seg in ann[ep].segments] == [skill_index_of_task(t, tasks) for t in s["tasks"]]
+        direct = generate_with_retries(env, cfg, "train", ep)
+        assert s["tasks"] == direct.tasks and s["keyframes"] == direct.keyframes  # seeded
+    with pytest.raises(ValueError, match="articulated"):
+        generate_demos(small_config(tmp_path / "bad", task_set="doors"))

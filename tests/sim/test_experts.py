@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from kisa_lerobot.sim.playtable.experts import make_expert, run_expert, sample_trial
+from kisa_lerobot.sim.playtable.initial_states import INITIAL_STATES
 from kisa_lerobot.sim.playtable.scene import SceneVariation
 from kisa_lerobot.sim.playtable.tasks import CATEGORIES, TASKS, completed_tasks
 
@@ -84,3 +85,43 @@ def test_experts_chain_through_sampled_chains(physics_env):
             done += 1
         lengths.append(done)
     assert np.mean(lengths) >= 4.0, lengths
+
+
+def test_perturbed_experts_label_clean_actions_and_still_succeed(physics_env):
+    """DART-style execution on the articulated tasks: the executed move differs from the reported
+    label (the unperturbed action), waits are not perturbed, and every task still completes."""
+    from kisa_lerobot.sim.playtable.chains import is_possible
+    from kisa_lerobot.sim.playtable.initial_states import INITIAL_STATES
+    from kisa_lerobot.sim.playtable.tasks import task_set
+
+    rng = np.random.default_rng(3)
+    smallest = []
+    for k, task in enumerate(task_set("articulated")):
+        state = [s for s in INITIAL_STATES if is_possible(s, task)][k]
+        physics_env.reset(seed=k, options={"initial_state": state, "tasks": [task]})
+        expert = make_expert(task, rng, perturb=0.3)
+        diffs, done = [], False
+        for _ in range(180):
+            action = expert.act(physics_env.unwrapped)
+            diffs.append(np.abs(action - expert.label)[:3].max())
+            assert np.array_equal(action[3:], expert.label[3:])  # rotation and gripper untouched
+            if physics_env.step(action)[4]["subtask_index"] > 0:
+                done = True
+                break
+        assert done, task
+        assert np.mean(np.array(diffs) > 0) > 0.5, task  # most steps are perturbed moves
+        smallest.append(min(diffs))
+    assert min(smallest) == 0.0  # ... but not the waits (gripper closing on the drawer handle)
+
+
+def test_unperturbed_expert_labels_are_its_actions(physics_env, rng):
+    state = INITIAL_STATES[0]
+    physics_env.reset(
+        seed=0,
+        options={"initial_state": state, "tasks": ["turn_on_led" if not state.led else "turn_off_led"]},
+    )
+    expert = make_expert("turn_on_led" if not state.led else "turn_off_led", rng)
+    for _ in range(20):
+        action = expert.act(physics_env.unwrapped)
+        assert np.array_equal(action, expert.label)
+        physics_env.step(action)

@@ -20,7 +20,9 @@ distribution; we count valid completions instead (memoised), so sampling never l
 - longer chains (demos of up to 10 tasks): there are only 11 categories and the lift -> place
   structure makes distinct categories too restrictive, so categories may repeat, but never two
   tasks of the same category in a row (no "open the drawer, close the drawer").
-Pass `distinct_categories=` to override. Excluded compositions (ordered task tuples) are rejected
+Pass `distinct_categories=` to override. `tasks=` restricts chains to a subset of the tasks (e.g.
+tasks.TASK_SETS["articulated"]); a subset with fewer categories than the chain length uses the
+no-immediate-repeat rule (the 8 articulated tasks span only 3 categories). Excluded compositions (ordered task tuples) are rejected
 and redrawn, so a test split can hold compositions never seen in training.
 """
 
@@ -151,6 +153,28 @@ def possible_tasks(state: SymbolicState) -> tuple[tuple[str, SymbolicState], ...
     return tuple((t, apply_task(state, t)) for t in TASKS if is_possible(state, t))
 
 
+def _options(state: SymbolicState, tasks: frozenset[str] | None) -> tuple[tuple[str, SymbolicState], ...]:
+    options = possible_tasks(state)
+    return options if tasks is None else tuple(o for o in options if o[0] in tasks)
+
+
+def default_distinct(length: int, tasks: Iterable[str] | None = None) -> bool:
+    """CALVIN's rule (distinct categories) for chains of <= 5 tasks, when the task set has enough
+    categories; otherwise only no immediate repeat."""
+    n_categories = len({TASKS[t].category for t in (TASKS if tasks is None else tasks)})
+    return length <= min(5, n_categories)
+
+
+def _task_filter(tasks: Iterable[str] | None) -> frozenset[str] | None:
+    if tasks is None:
+        return None
+    chosen = frozenset(tasks)
+    unknown = sorted(chosen - set(TASKS))
+    if unknown or not chosen:
+        raise ValueError(f"tasks= must be a non-empty subset of the 34 Playtable tasks; unknown: {unknown}.")
+    return chosen
+
+
 def _allowed(category: str, constraint, distinct: bool) -> bool:
     return category not in constraint if distinct else category != constraint
 
@@ -160,26 +184,36 @@ def _advance(category: str, constraint, distinct: bool):
 
 
 @cache
-def count_chains(state: SymbolicState, length: int, distinct: bool, constraint=None) -> int:
-    """Number of valid chains of `length` tasks from `state`. `constraint` is the frozenset of
-    used categories (distinct) or the previous task's category (no immediate repeat)."""
+def count_chains(
+    state: SymbolicState, length: int, distinct: bool, constraint=None, tasks: frozenset[str] | None = None
+) -> int:
+    """Number of valid chains of `length` tasks (from `tasks`, default all) from `state`.
+    `constraint` is the frozenset of used categories (distinct) or the previous task's category
+    (no immediate repeat)."""
     if length == 0:
         return 1
     if constraint is None and distinct:
         constraint = frozenset()
     total = 0
-    for task, nxt in possible_tasks(state):
+    for task, nxt in _options(state, tasks):
         cat = TASKS[task].category
         if _allowed(cat, constraint, distinct):
-            total += count_chains(nxt, length - 1, distinct, _advance(cat, constraint, distinct))
+            total += count_chains(nxt, length - 1, distinct, _advance(cat, constraint, distinct), tasks)
     return total
 
 
 def is_valid_chain(
-    state: SymbolicState, chain: Sequence[str], distinct_categories: bool | None = None
+    state: SymbolicState,
+    chain: Sequence[str],
+    distinct_categories: bool | None = None,
+    tasks: Iterable[str] | None = None,
 ) -> bool:
-    """Every task possible from the state it starts in, and the category rule respected."""
-    distinct = len(chain) <= 5 if distinct_categories is None else distinct_categories
+    """Every task (of `tasks`, default all) possible from the state it starts in, and the category
+    rule respected."""
+    tasks = _task_filter(tasks)
+    if tasks is not None and not set(chain) <= tasks:
+        return False
+    distinct = default_distinct(len(chain), tasks) if distinct_categories is None else distinct_categories
     cats = [TASKS[t].category for t in chain]
     if distinct and len(set(cats)) != len(cats):
         return False
@@ -192,16 +226,18 @@ def is_valid_chain(
     return True
 
 
-def _draw(rng: np.random.Generator, state: SymbolicState, length: int, distinct: bool) -> list[str]:
+def _draw(
+    rng: np.random.Generator, state: SymbolicState, length: int, distinct: bool, tasks: frozenset[str] | None
+) -> list[str]:
     constraint = frozenset() if distinct else None
     chain: list[str] = []
     for remaining in range(length, 0, -1):
         options = []
-        for task, nxt in possible_tasks(state):
+        for task, nxt in _options(state, tasks):
             cat = TASKS[task].category
             if _allowed(cat, constraint, distinct):
                 new_c = _advance(cat, constraint, distinct)
-                options.append((task, nxt, new_c, count_chains(nxt, remaining - 1, distinct, new_c)))
+                options.append((task, nxt, new_c, count_chains(nxt, remaining - 1, distinct, new_c, tasks)))
         weights = np.array([w for *_, w in options], dtype=np.int64)
         r = int(rng.integers(weights.sum()))
         k = int(np.searchsorted(np.cumsum(weights), r, side="right"))
@@ -216,22 +252,25 @@ def sample_chain(
     initial_state: SymbolicState | None = None,
     exclude: Iterable[tuple[str, ...]] = frozenset(),
     distinct_categories: bool | None = None,
+    tasks: Iterable[str] | None = None,
 ) -> tuple[SymbolicState, list[str]]:
     """A start state (uniform over the 192 unless given) and a chain drawn uniformly among the
-    valid chains of `length` from it, avoiding the ordered compositions in `exclude`."""
+    valid chains of `length` (of `tasks`, default all 34) from it, avoiding the ordered
+    compositions in `exclude`."""
     if length < 1:
         raise ValueError(f"Chain length must be at least 1, got {length}.")
-    distinct = length <= 5 if distinct_categories is None else bool(distinct_categories)
+    tasks = _task_filter(tasks)
+    distinct = default_distinct(length, tasks) if distinct_categories is None else bool(distinct_categories)
     exclude = frozenset(tuple(c) for c in exclude)
     state = sample_initial_state(rng) if initial_state is None else initial_state
-    total = count_chains(state, length, distinct, frozenset() if distinct else None)
+    total = count_chains(state, length, distinct, frozenset() if distinct else None, tasks)
     if total == 0:
         raise ValueError(
             f"No valid chain of {length} tasks (distinct_categories={distinct}) starts from {state}; "
             "use a shorter chain, another start state, or distinct_categories=False."
         )
     for _ in range(MAX_REDRAWS):
-        chain = _draw(rng, state, length, distinct)
+        chain = _draw(rng, state, length, distinct, tasks)
         if tuple(chain) not in exclude:
             return state, chain
     raise ValueError(
@@ -246,13 +285,16 @@ def sample_chains(
     length: int = 5,
     exclude: Iterable[tuple[str, ...]] = frozenset(),
     distinct_categories: bool | None = None,
+    tasks: Iterable[str] | None = None,
 ) -> list[tuple[SymbolicState, list[str]]]:
     """`n` (start state, chain) pairs, deterministic for `seed`; start states spread evenly over
     the 192 as in CALVIN's evaluation."""
     rng = np.random.default_rng(seed)
     exclude = frozenset(tuple(c) for c in exclude)
+    tasks = None if tasks is None else tuple(tasks)
     return [
-        sample_chain(rng, length, s, exclude, distinct_categories) for s in balanced_initial_states(n, rng)
+        sample_chain(rng, length, s, exclude, distinct_categories, tasks)
+        for s in balanced_initial_states(n, rng)
     ]
 
 

@@ -51,7 +51,15 @@ class DemoConfig:
     test_episodes: int = 5
     min_tasks: int = 2
     max_tasks: int = 10
+    task_set: str = "all"
+    """Tasks the chains draw from: "all" (the 34) or a subset named in tasks.TASK_SETS
+    ("articulated": drawer, sliding door, switch and button only). The skill library holds the
+    skills of these tasks."""
     seed: int = 0
+    perturb_actions: float = 0.0
+    """DART-style demos: the experts execute their action plus N(0, this) on the translation (in units
+    of the 2 cm / step maximum) and the dataset records the unperturbed action, so the demos show
+    corrections from off-path states. 0 = the plain expert (its own small noise only)."""
     static_size: int = 128
     gripper_camera: bool = True
     shard_size: int = 10
@@ -123,12 +131,13 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
     With `env.unwrapped.stage_cpu` set to a dict, the CPU time of each stage accumulates there."""
     from kisa_lerobot.sim.playtable.chains import sample_chain
     from kisa_lerobot.sim.playtable.experts import make_expert
+    from kisa_lerobot.sim.playtable.tasks import task_set
 
     rng = np.random.default_rng(seed)
     exclude = frozenset(tuple(c) for c in cfg.exclude)
     length = int(rng.integers(cfg.min_tasks, cfg.max_tasks + 1))
     for _ in range(1000):
-        state, tasks = sample_chain(rng, length=length)
+        state, tasks = sample_chain(rng, length=length, tasks=task_set(cfg.task_set))
         if not _contains_excluded(tasks, exclude):
             break
     else:
@@ -151,12 +160,12 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
 
     keyframes: list[int] = []
     for k, task in enumerate(tasks):
-        expert = make_expert(task, rng)
+        expert = make_expert(task, rng, cfg.perturb_actions)
         for _ in range(cfg.max_steps_per_task):
             t = time.process_time() if cpu is not None else 0.0
             action = expert.act(base)
             t = _add_cpu(cpu, "expert", t)
-            record(obs, action)
+            record(obs, expert.label)
             _add_cpu(cpu, "record", t)
             obs, _, _, _, info = env.step(action)
             if info["subtask_index"] > k:
@@ -418,7 +427,7 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
 
     from kisa_lerobot.data import EpisodeAnnotation, open_dataset, write_annotated_dataset
     from kisa_lerobot.data.writer import default_provenance
-    from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library
+    from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library, task_set
 
     work = out.parent / f".{out.name}.work"
     shards = [open_dataset(f"{cfg.repo_id}_{p.name}", root=p) for p in shard_paths]
@@ -431,17 +440,18 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
         summaries += json.loads((p / EPISODES_META_FILE).read_text(encoding="utf-8"))
     annotations = {}
     for ep, s in enumerate(summaries):
-        skills = [skill_index_of_task(t) for t in s["tasks"]]
+        skills = [skill_index_of_task(t, task_set(cfg.task_set)) for t in s["tasks"]]
         annotations[ep] = EpisodeAnnotation.from_keyframes(ep, s["length"], s["keyframes"], skills)
     staged = work / "annotated"
     write_annotated_dataset(
         merged,
         annotations,
-        skill_library(),
+        skill_library(task_set(cfg.task_set)),
         staged,
         repo_id=f"{cfg.repo_id}_{split}",
         provenance=default_provenance(
-            annotator="playtable-oracle", parameters={"seed": cfg.seed, "split": split}
+            annotator="playtable-oracle",
+            parameters={"seed": cfg.seed, "split": split, "task_set": cfg.task_set},
         ),
         overwrite=True,
     )
@@ -493,6 +503,9 @@ def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[s
     """Generate every split of `cfg` (resuming any interrupted one); `timings`: see generate_split."""
     if cfg.min_tasks < 1 or cfg.max_tasks < cfg.min_tasks:
         raise ValueError(f"need 1 <= min_tasks <= max_tasks, got {cfg.min_tasks}..{cfg.max_tasks}")
+    from kisa_lerobot.sim.playtable.tasks import task_set
+
+    task_set(cfg.task_set)  # an unknown name fails here, before any worker starts
     Path(cfg.output_dir).mkdir(parents=True, exist_ok=True)
     paths = {}
     for split, n in (("train", cfg.train_episodes), ("test", cfg.test_episodes)):

@@ -17,6 +17,11 @@ drawer) then hold on the next task.
 Variation, so that demonstrations differ: a per-demo speed (fraction of the 2 cm / step maximum),
 grasp offsets of a few millimetres, approach and lift heights, twist angle, push distance, wait
 lengths and Gaussian action noise, all drawn from the `rng` given to `make_expert`.
+
+Perturbed execution (`perturb` > 0, DART: Laskey et al., 2017): while moving, the expert *executes*
+its action plus N(0, perturb) on the translation but reports the unperturbed action as `label`, so a
+demonstration recorded with the labels visits states off the expert's own path together with the
+expert's correction from there — what a cloned policy needs when its own small errors push it off.
 """
 
 from __future__ import annotations
@@ -89,9 +94,11 @@ def near_mod_pi(yaw_now: float, goal: float) -> float:
 class Expert:
     """A scripted demonstrator for one task; call `act(env)` every step until `done`."""
 
-    def __init__(self, task: str, rng: np.random.Generator):
+    def __init__(self, task: str, rng: np.random.Generator, perturb: float = 0.0):
         self.task = task
         self.rng = rng
+        self.perturb = float(perturb)
+        self.label: np.ndarray | None = None  # the unperturbed action of the last `act`
         self.speed = float(rng.uniform(0.65, 1.0))
         self.rot_speed = float(rng.uniform(0.6, 1.0))
         self.noise = float(rng.uniform(0.0, 0.06))
@@ -115,7 +122,10 @@ class Expert:
                 if self._n < ph.wait:
                     self._n += 1
                     self._grip = ph.grip
-                    return self._hold(env) if ph.action is None else ph.action.copy()
+                    if ph.action is None:
+                        return self._hold(env)
+                    self.label = ph.action.copy()
+                    return ph.action.copy()
             else:
                 if self._frozen is None or ph.track:
                     self._frozen = ph.target(env)
@@ -147,11 +157,17 @@ class Expert:
         a[3:5] = np.clip(-rp / ROT_SCALE, -1, 1)
         a[5] = np.clip(yerr / ROT_SCALE, -self.rot_speed, self.rot_speed)
         a[6] = self._grip
-        return np.clip(a, -1.0, 1.0)
+        a = np.clip(a, -1.0, 1.0)
+        self.label = a
+        if self.perturb > 0:
+            a = a.copy()
+            a[:3] = np.clip(a[:3] + self.rng.normal(0.0, self.perturb, 3), -1.0, 1.0)
+        return a
 
     def _hold(self, env: PlaytableEnv) -> np.ndarray:
         a = np.zeros(7)
         a[6] = self._grip
+        self.label = a
         return a
 
     # ---------------------------------------------------------------- building blocks
@@ -654,11 +670,11 @@ class Expert:
         return out
 
 
-def make_expert(task_name: str, rng: np.random.Generator) -> Expert:
+def make_expert(task_name: str, rng: np.random.Generator, perturb: float = 0.0) -> Expert:
     from kisa_lerobot.sim.playtable.tasks import get_task
 
     get_task(task_name)  # a clear KeyError for unknown tasks
-    return Expert(task_name, rng)
+    return Expert(task_name, rng, perturb)
 
 
 def run_expert(
@@ -668,11 +684,12 @@ def run_expert(
     max_steps: int = 180,
     on_step: Callable[[np.ndarray, dict], None] | None = None,
     extra_steps: int = 3,
+    perturb: float = 0.0,
 ) -> tuple[bool, int]:
     """Run the expert of `task` on the env from its current state until the env reports the task done
     (the env must have been reset with `tasks` containing it as the current subtask) or the expert
     finished plus `extra_steps`, or `max_steps`. Returns (subtask succeeded, steps taken)."""
-    expert = make_expert(task, rng)
+    expert = make_expert(task, rng, perturb)
     base = env.unwrapped
     start_index = base.subtask_index
     after = 0

@@ -199,15 +199,51 @@ def get_task(name: str) -> Task:
         raise KeyError(f"Unknown Playtable task {name!r}; the 34 tasks are {list(TASKS)}.") from None
 
 
-def skill_library():
-    """The paper's 20 skills as a `SkillLibrary` (order = SKILLS, so skill_index is stable)."""
+# Named task subsets. "articulated" keeps the 8 tasks that move the scene's fixed mechanisms (drawer,
+# sliding door, switch, button): their targets never move, so a policy can learn them from tens of
+# demonstrations; the study's quick preset uses it to fit its 15-minute budget (CALVIN has no subsets).
+TASK_SETS: dict[str, tuple[str, ...]] = {
+    "all": tuple(TASKS),
+    "articulated": (
+        "move_slider_left",
+        "move_slider_right",
+        "open_drawer",
+        "close_drawer",
+        "turn_on_lightbulb",
+        "turn_off_lightbulb",
+        "turn_on_led",
+        "turn_off_led",
+    ),
+}
+
+
+def task_set(name: str) -> tuple[str, ...]:
+    """The tasks of a named subset, in TASKS order."""
+    try:
+        return TASK_SETS[name]
+    except KeyError:
+        raise ValueError(f"Unknown Playtable task set {name!r}; choose one of {sorted(TASK_SETS)}.") from None
+
+
+def skills_of(tasks: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    """The skills the given tasks belong to (default: all 20), in SKILLS order."""
+    if tasks is None:
+        return SKILLS
+    used = {get_task(t).skill for t in tasks}
+    return tuple(s for s in SKILLS if s in used)
+
+
+def skill_library(tasks: tuple[str, ...] | None = None):
+    """The skills of `tasks` (default: the paper's 20) as a `SkillLibrary`, in SKILLS order, so a
+    dataset's skill_index is stable for a given task set."""
     from kisa_lerobot.data.skill_library import Skill, SkillLibrary
 
-    return SkillLibrary(tuple(Skill(name, (SKILL_INSTRUCTIONS[name],)) for name in SKILLS))
+    return SkillLibrary(tuple(Skill(name, (SKILL_INSTRUCTIONS[name],)) for name in skills_of(tasks)))
 
 
-def skill_index_of_task(name: str) -> int:
-    return SKILLS.index(get_task(name).skill)
+def skill_index_of_task(name: str, tasks: tuple[str, ...] | None = None) -> int:
+    """Index of the task's skill in `skill_library(tasks)`."""
+    return skills_of(tasks).index(get_task(name).skill)
 
 
 # ----------------------------------------------------------------------------------------------
