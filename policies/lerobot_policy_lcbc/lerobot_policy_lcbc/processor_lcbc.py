@@ -1,4 +1,5 @@
-"""LCBC's processors: LeRobot's default rename -> batch -> device -> normalise pipeline.
+"""LCBC's processors: LeRobot's default rename -> batch -> device -> normalise pipeline, with the
+dataset stds floored at ``normalization_min_std`` (see ``kisa_lerobot.policy_common.stats``).
 
 The instruction needs no processor step: ``task`` travels as complementary data and is
 embedded (and cached) inside the policy by the frozen MiniLM.
@@ -11,6 +12,8 @@ from typing import Any
 import torch
 from lerobot.processor import PolicyAction, PolicyProcessorPipeline, make_default_pre_post_processors
 
+from kisa_lerobot.policy_common.stats import floor_std
+
 from .configuration_lcbc import LCBCConfig
 
 
@@ -21,4 +24,4 @@ def make_lcbc_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    return make_default_pre_post_processors(config, dataset_stats)
+    return make_default_pre_post_processors(config, floor_std(dataset_stats, config.normalization_min_std))

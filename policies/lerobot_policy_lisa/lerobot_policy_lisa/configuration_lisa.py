@@ -72,6 +72,10 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
 
+    normalization_min_std: float = 0.01
+    """Floor under the dataset stds used to normalise states and actions (0 = LeRobot's plain std):
+    Playtable's hand roll / pitch are constant up to ~1e-4 in the demos, so without it a tiny drift in
+    closed loop is a 9-sigma input (kisa_lerobot.policy_common.stats)."""
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,

@@ -1,4 +1,5 @@
-"""LISA's processors: LeRobot's default pipeline, plus (annotations mode) the step that carries
+"""LISA's processors: LeRobot's default pipeline (dataset stds floored at ``normalization_min_std``,
+see ``kisa_lerobot.policy_common.stats``), plus (annotations mode) the step that carries
 the dataset's ``skill_index`` column to ``forward`` (see ``kisa_lerobot.policy_common.annotations``).
 
 The lookup step sits after batching and before the device move; its table is saved with the
@@ -14,6 +15,7 @@ from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
 from kisa_lerobot.policy_common.annotations import SkillAnnotationLookupStep, require_annotated
+from kisa_lerobot.policy_common.stats import floor_std
 
 from .configuration_lisa import LISAConfig
 
@@ -26,7 +28,7 @@ def make_lisa_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    s = make_default_policy_processor_steps(config, dataset_stats)
+    s = make_default_policy_processor_steps(config, floor_std(dataset_stats, config.normalization_min_std))
     input_steps = [s.rename_observations, s.add_batch_dim]
     if config.skill_source == "annotations":
         # lerobot-train passes no dataset_meta to policy processor factories; make_policy leaves it on the config.
