@@ -95,3 +95,38 @@ class DecisionTransformer(nn.Module):
         # the state tokens: positions p, p+2, ... when interleaved with actions, p, p+1, ... otherwise
         state_hidden = hidden[:, p :: 2 if self.action_tokens else 1]
         return self.head(self.output_norm(state_hidden))
+
+
+def encode_after_prefix(
+    encoder: nn.TransformerEncoder,
+    prefix: torch.Tensor,
+    prefix_pad: torch.Tensor,
+    tokens: torch.Tensor,
+    tokens_pad: torch.Tensor,
+) -> torch.Tensor:
+    """The outputs at `tokens` of a pre-norm `encoder` run over ``[prefix; tokens]`` where the prefix
+    attends to itself only and token ``i`` to the whole prefix and tokens ``<= i``.
+
+    Same result as one pass over the concatenation with that block mask (tested), but the prefix's
+    own feed-forward / query work is skipped in the last layer, whose prefix outputs nobody reads:
+    LISA's skill predictor has a ~40-token instruction prefix and 10 state tokens, so a 1-layer
+    predictor costs ~5x less per step. prefix [B,P,d], prefix_pad [B,P] (True = padding), tokens
+    [B,T,d], tokens_pad [B,T]."""
+    p, t = prefix.shape[1], tokens.shape[1]
+    causal = torch.triu(torch.ones(t, t, dtype=torch.bool, device=tokens.device), diagonal=1)
+    blocked = torch.cat([torch.zeros(t, p, dtype=torch.bool, device=tokens.device), causal], dim=1)
+    pad = torch.cat([prefix_pad, tokens_pad], dim=1)
+    layers = list(encoder.layers)
+    for i, layer in enumerate(layers):
+        if not layer.norm_first:
+            raise ValueError("encode_after_prefix needs pre-norm layers (norm_first=True).")
+        keys = layer.norm1(torch.cat([prefix, tokens], dim=1))
+        attn = layer.self_attn(
+            keys[:, p:], keys, keys, attn_mask=blocked, key_padding_mask=pad, need_weights=False
+        )[0]
+        tokens = tokens + layer.dropout1(attn)
+        hidden = layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(tokens)))))
+        tokens = tokens + layer.dropout2(hidden)
+        if i < len(layers) - 1:
+            prefix = layer(prefix, src_key_padding_mask=prefix_pad)
+    return tokens if encoder.norm is None else encoder.norm(tokens)

@@ -35,7 +35,7 @@ from kisa_lerobot.policy_common.annotations import (
 from kisa_lerobot.policy_common.features import action_dim, gather_states, state_dim, tasks_of
 from kisa_lerobot.policy_common.history import RolloutHistory
 from kisa_lerobot.policy_common.text import TEXT_DIM, get_instruction_embedder
-from kisa_lerobot.policy_common.transformer import DecisionTransformer, causal_encoder
+from kisa_lerobot.policy_common.transformer import DecisionTransformer, causal_encoder, encode_after_prefix
 
 from .configuration_lisa import LISAConfig
 
@@ -43,7 +43,12 @@ logger = logging.getLogger(__name__)
 
 
 class SkillPredictor(nn.Module):
-    """1-layer transformer over [instruction tokens ; states]; state j sees the instruction and states <= j."""
+    """1-layer transformer over [instruction tokens ; states]; state j sees the instruction and states <= j.
+
+    Instruction tokens carry a learned position embedding of their own: in a chain instruction the
+    order of the clauses is what says which skill comes first, and MiniLM's contextual states keep
+    little of the token order (measured on the quick preset, 200 demos: without it the first skill
+    of an unseen 5-chain was right in 21 of 40 chains)."""
 
     def __init__(
         self,
@@ -54,9 +59,11 @@ class SkillPredictor(nn.Module):
         n_heads: int,
         n_layers: int,
         dropout: float,
+        max_text_tokens: int = 64,
     ):
         super().__init__()
         self.embed_text = nn.Linear(TEXT_DIM, d_model)
+        self.embed_text_position = nn.Embedding(max_text_tokens, d_model)
         self.embed_state = nn.Linear(state_dim, d_model)
         self.embed_position = nn.Embedding(context_length, d_model)
         self.embed_type = nn.Embedding(2, d_model)
@@ -69,24 +76,13 @@ class SkillPredictor(nn.Module):
         self, text: torch.Tensor, text_mask: torch.Tensor, states: torch.Tensor, valid: torch.Tensor
     ) -> torch.Tensor:
         """text [B,L,384], text_mask [B,L], states [B,T,S], valid [B,T] -> outputs at every state [B,T,out]."""
-        b, length = text_mask.shape
         t = states.shape[1]
         pos = self.embed_position(torch.arange(t, device=states.device))[None]
-        tokens = torch.cat(
-            [
-                self.embed_text(text) + self.embed_type.weight[0],
-                self.embed_state(states) + pos + self.embed_type.weight[1],
-            ],
-            dim=1,
-        )
-        tokens = self.input_norm(tokens)
-        n = length + t
-        blocked = torch.zeros(n, n, dtype=torch.bool, device=states.device)
-        blocked[:length, length:] = True  # instruction tokens do not read states
-        blocked[length:, length:] = torch.triu(torch.ones(t, t, dtype=torch.bool, device=states.device), 1)
-        key_pad = torch.cat([~text_mask, ~valid], dim=1)
-        hidden = self.encoder(tokens, mask=blocked, src_key_padding_mask=key_pad)
-        return self.head(self.output_norm(hidden[:, length:]))
+        text_pos = self.embed_text_position(torch.arange(text.shape[1], device=text.device))[None]
+        text_tokens = self.input_norm(self.embed_text(text) + text_pos + self.embed_type.weight[0])
+        state_tokens = self.input_norm(self.embed_state(states) + pos + self.embed_type.weight[1])
+        hidden = encode_after_prefix(self.encoder, text_tokens, ~text_mask, state_tokens, ~valid)
+        return self.head(self.output_norm(hidden))
 
 
 class LISAPolicy(PreTrainedPolicy):
@@ -122,6 +118,7 @@ class LISAPolicy(PreTrainedPolicy):
             config.n_heads,
             config.skill_predictor_layers,
             config.dropout,
+            config.max_instruction_tokens,
         )
         if annotated:
             self.vq = None
