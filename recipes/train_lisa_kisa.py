@@ -30,11 +30,16 @@ state-only history (``--policy.action_history=false``): with 40 demos a decision
 sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
 0.15, mean action 0.23; state-only 0.10 both ways).
 
-Runtime. ``--preset quick`` measured 11 min 32 s here (2 cores shared with other jobs): demos
-1.5 min, KISA 0.7 min, annotation 0.3 min, 15 lerobot-train runs of 300 x 64 samples 7.9 min (2 at
-a time; LCBC ~35 s, LISA ~60 s each, start-up < 1 s), 15 evaluations of 10 chains 1.1 min. Every
-run writes its own figures to ``wall_times.json``. At these counts no method completes a subtask
-yet (40 demos over 34 tasks); LISA+GT needed ~200 demos and 1500 steps for a first success.
+Runtime. ``--preset quick`` measured 13 min 29 s here (2 cores, nothing else running): demos 118 s
+(60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 34 s, annotation 24 s, 15
+lerobot-train runs of 450 x 64 samples 473 s (2 at a time; LCBC ~52 s, LISA ~62 s each), 15
+evaluations of 16 chains 155 s. Every run writes its figures to ``wall_times.json``. The small
+presets use Playtable's 8 articulated tasks (``--task_set``): with tens of demos over all 34 tasks
+no method completed a subtask. What limits them (measured on this data): LISA's skill predictor
+picks the first skill of an unseen chain right in only ~half the cases (18-21 of 40 at 200 demos
+x 800 steps; 12 of 40 at 40 demos), and the low level, even when handed the right skill, misses
+the handle by a few millimetres and drifts; LISA+GT reached 0.20 average length on 20 chains with
+200 demos x 800 steps (one seed), which does not fit 15 minutes for 15 runs.
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
@@ -78,6 +83,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_episodes=3,
         min_tasks=2,
         max_tasks=3,
+        task_set="articulated",
+        demo_perturb=0.0,
         static_size=64,
         demo_workers=1,
         kisa_steps=8,
@@ -102,11 +109,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         eval_envs=2,
     ),
     "quick": dict(
-        labelled_episodes=24,
-        labelled_val_episodes=6,
-        policy_episodes=40,
+        labelled_episodes=48,
+        labelled_val_episodes=12,
+        policy_episodes=100,
         min_tasks=2,
         max_tasks=5,
+        task_set="articulated",
+        demo_perturb=0.0,
         static_size=64,
         demo_workers=2,
         kisa_steps=150,
@@ -119,7 +128,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_num_frames=50,
         weak_ft_steps=300,
         policy_seeds=3,
-        policy_steps=300,
+        policy_steps=450,
         policy_batch_size=64,
         policy_lr=1e-3,
         skill_predictor_lr=1e-3,
@@ -127,7 +136,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_action_history=False,
         train_jobs=2,
         train_num_workers=1,
-        eval_chains=10,
+        eval_chains=16,
         eval_envs=2,
     ),
     "full": dict(
@@ -136,6 +145,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_episodes=1000,
         min_tasks=2,
         max_tasks=10,
+        task_set="all",
+        demo_perturb=0.0,
         static_size=128,
         demo_workers=2,
         kisa_steps=2000,
@@ -184,6 +195,12 @@ class StudyConfig:
     policy_episodes: int | None = None
     min_tasks: int | None = None
     max_tasks: int | None = None
+    task_set: str | None = None
+    """Playtable tasks of the demos and the evaluation chains: "all" (CALVIN's 34, the full preset) or
+    "articulated" (the 8 drawer / sliding-door / switch / button tasks, the small presets)."""
+    demo_perturb: float | None = None
+    """DART-style demos (DemoConfig.perturb_actions): the experts execute N(0, this)-perturbed moves and
+    the demos record the clean action, so policies see corrections from off-path states."""
     static_size: int | None = None
     demo_workers: int | None = None
     kisa_steps: int | None = None
@@ -241,6 +258,9 @@ def resolve(cfg: StudyConfig) -> Resolved:
         if values[k] is None:
             values[k] = v
     values["output_dir"] = str(Path(cfg.output_dir or f"outputs/lisa_kisa_study/{cfg.preset}").resolve())
+    from kisa_lerobot.sim.playtable.tasks import task_set
+
+    task_set(values["task_set"])  # an unknown --task_set fails before any stage runs
     if values["device"] == "auto":
         import torch
 
@@ -259,6 +279,8 @@ def _demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test:
         test_episodes=test,
         min_tasks=r.min_tasks,
         max_tasks=r.max_tasks,
+        task_set=r.task_set,
+        perturb_actions=r.demo_perturb,
         seed=seed,
         static_size=r.static_size,
         gripper_camera=False,
@@ -291,13 +313,15 @@ def _paths(d: dict) -> dict[str, str]:
 
 def stage_chains(r: Resolved, root: Path) -> Path:
     from kisa_lerobot.sim.playtable.chains import sample_chains
+    from kisa_lerobot.sim.playtable.tasks import task_set
     from kisa_lerobot.study.rollout import save_chains
 
     d = root / "eval_chains"
-    conf = {"num_chains": r.eval_chains, "seed": r.eval_seed, "length": 5}
+    conf = {"num_chains": r.eval_chains, "seed": r.eval_seed, "length": 5, "task_set": r.task_set}
 
     def work():
-        path = save_chains(sample_chains(r.eval_chains, r.eval_seed, 5), d / "chains.json")
+        chains = sample_chains(r.eval_chains, r.eval_seed, 5, tasks=task_set(r.task_set))
+        path = save_chains(chains, d / "chains.json")
         return {"chains": str(path)}
 
     return Path(run_stage(Stage("eval_chains", d, conf), work)["chains"])
