@@ -22,8 +22,9 @@ distribution; we count valid completions instead (memoised), so sampling never l
   tasks of the same category in a row (no "open the drawer, close the drawer").
 Pass `distinct_categories=` to override. `tasks=` restricts chains to a subset of the tasks (e.g.
 tasks.TASK_SETS["articulated"]); a subset with fewer categories than the chain length uses the
-no-immediate-repeat rule (the 8 articulated tasks span only 3 categories). Excluded compositions (ordered task tuples) are rejected
-and redrawn, so a test split can hold compositions never seen in training.
+no-immediate-repeat rule (the 8 articulated tasks span only 3 categories). Excluded compositions
+(ordered task tuples) are rejected and redrawn, so a test split can hold compositions never seen
+in training.
 """
 
 from __future__ import annotations

@@ -439,14 +439,15 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
     for p in shard_paths:
         summaries += json.loads((p / EPISODES_META_FILE).read_text(encoding="utf-8"))
     annotations = {}
+    tasks = task_set(cfg.task_set)
     for ep, s in enumerate(summaries):
-        skills = [skill_index_of_task(t, task_set(cfg.task_set)) for t in s["tasks"]]
+        skills = [skill_index_of_task(t, tasks) for t in s["tasks"]]
         annotations[ep] = EpisodeAnnotation.from_keyframes(ep, s["length"], s["keyframes"], skills)
     staged = work / "annotated"
     write_annotated_dataset(
         merged,
         annotations,
-        skill_library(task_set(cfg.task_set)),
+        skill_library(tasks),
         staged,
         repo_id=f"{cfg.repo_id}_{split}",
         provenance=default_provenance(
