@@ -39,7 +39,8 @@ no method completed a subtask. What limits them (measured on this data): LISA's 
 picks the first skill of an unseen chain right in only ~half the cases (18-21 of 40 at 200 demos
 x 800 steps; 12 of 40 at 40 demos), and the low level, even when handed the right skill, misses
 the handle by a few millimetres and drifts; LISA+GT reached 0.20 average length on 20 chains with
-200 demos x 800 steps (one seed), which does not fit 15 minutes for 15 runs.
+200 demos x 800 steps (one seed), which does not fit 15 minutes for 15 runs. At the quick size the
+Table-4 ordering is noise (one success in 48 chains decides it; see README).
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
