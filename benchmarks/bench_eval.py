@@ -37,6 +37,8 @@ class BenchConfig:
     num_envs: int = 2
     seed: int = 0
     instruction_mode: str = "subtask"
+    task_set: str = "all"
+    """Tasks the chains draw from (tasks.TASK_SETS); time a checkpoint on the set it was trained on."""
     policies: list[str] = field(default_factory=lambda: ["expert", "untrained_lisa", "untrained_lcbc"])
     checkpoint: str | None = None
     """A lerobot-train output (or pretrained_model dir) to time as well."""
@@ -66,11 +68,12 @@ def main() -> None:
 
     from kisa_lerobot.sim.playtable.chains import sample_chains
     from kisa_lerobot.sim.playtable.evaluation import evaluate, make_vec_env
+    from kisa_lerobot.sim.playtable.tasks import task_set
 
     cfg = draccus.parse(BenchConfig)
     torch.set_num_threads(cfg.torch_threads)
     names = list(cfg.policies) + (["checkpoint"] if cfg.checkpoint else [])
-    chains = sample_chains(cfg.num_chains, cfg.seed, 5)
+    chains = sample_chains(cfg.num_chains, cfg.seed, 5, tasks=task_set(cfg.task_set))
     t0 = time.time()
     vec = make_vec_env(cfg.num_envs, True, {"render": cfg.render}, 5, instruction_mode=cfg.instruction_mode)
     print(f"vector env with {cfg.num_envs} workers started in {time.time() - t0:.1f} s")
@@ -94,16 +97,22 @@ def main() -> None:
                 / (res.env_steps / res.wall_s),
             }
             rows.append(row)
+            how = "MEASURED" if res.num_chains == 1000 else "EXTRAPOLATED"
             print(
                 f"{name:>16}: {res.num_chains} chains in {res.wall_s:.1f} s (avg len {res.avg_len:.2f}, "
-                f"{row['steps_per_s']:.0f} env steps/s) -> 1000 chains EXTRAPOLATED: "
+                f"{row['steps_per_s']:.0f} env steps/s) -> 1000 chains {how}: "
                 f"{row['extrapolated_1000_chains_s'] / 60:.1f} min at this policy's chain lengths, "
                 f"{row['extrapolated_1000_chains_worst_case_s'] / 60:.1f} min worst case (every subtask uses "
                 f"its full {res.subtask_steps}-step budget)"
             )
     finally:
         vec.close()
-    meta = {"num_envs": cfg.num_envs, "render": cfg.render, "instruction_mode": cfg.instruction_mode}
+    meta = {
+        "num_envs": cfg.num_envs,
+        "render": cfg.render,
+        "instruction_mode": cfg.instruction_mode,
+        "task_set": cfg.task_set,
+    }
     if cfg.output:
         Path(cfg.output).write_text(json.dumps({"config": meta, "rows": rows}, indent=2) + "\n")
 
