@@ -21,7 +21,8 @@ class AnnotateConfig:
     dataset_repo_id: str | None = None
     output_dir: str = "outputs/kisa/annotated"
     repo_id: str | None = None  # repo id of the new dataset (default: <source>_annotated)
-    camera_key: str | None = None  # default: the checkpoint's camera
+    # default: the checkpoint's camera(s); another dataset's keys for the same views, joined with '+'
+    camera_key: str | None = None
     skill_library: str | None = None  # optional JSON library; must equal the checkpoint's
     cache_dir: str | None = None
     overwrite: bool = False

@@ -3,6 +3,13 @@
 Memory stays flat in the number of episodes: each episode is decoded, encoded, cached and
 yielded before the next one is touched. Episodes already in the cache are not decoded at all
 (their length comes from the dataset's metadata), so a second pass costs only file reads.
+
+Several cameras can be watched at once: ``camera_key`` may join feature keys with ``+``
+(``observation.images.static+observation.images.gripper``). Each camera is embedded and cached on its
+own and a frame's embedding is the concatenation, in the order given. This matters on tabletop
+scenes: from a static view a block is a few pixels, the wrist camera sees it turn (measured on
+Playtable: a supervised probe's per-segment skill accuracy rose from 49% with the static camera to
+66% with both).
 """
 
 from __future__ import annotations
@@ -23,6 +30,22 @@ def _episode_length(dataset, episode_index: int) -> int:
     return int(ep["dataset_to_index"]) - int(ep["dataset_from_index"])
 
 
+CAMERA_SEPARATOR = "+"
+
+
+def split_camera_key(camera_key: str) -> list[str]:
+    """The cameras named by ``camera_key`` (one feature key, or several joined with ``+``)."""
+    cams = [c.strip() for c in str(camera_key).split(CAMERA_SEPARATOR)]
+    if not camera_key or any(not c for c in cams):
+        raise ValueError(
+            f"camera_key {camera_key!r} names an empty camera; give one feature key or several joined with "
+            f"'{CAMERA_SEPARATOR}', e.g. observation.images.static{CAMERA_SEPARATOR}observation.images.gripper."
+        )
+    if len(set(cams)) != len(cams):
+        raise ValueError(f"camera_key {camera_key!r} names a camera twice; list each camera once.")
+    return cams
+
+
 def embed_dataset_episodes(
     dataset,
     vision_encoder: VisionEncoder,
@@ -36,8 +59,33 @@ def embed_dataset_episodes(
     """Yield `(episode_index, indices, embeddings)` per episode, in the order of `episodes`.
 
     `indices`: int64 [T'] native frame indices that were encoded (see `FrameSampling`);
-    `embeddings`: float32 [T', dim]. `cache=None` disables caching.
+    `embeddings`: float32 [T', dim x number of cameras in `camera_key`]. `cache=None` disables caching.
     """
+    cams = split_camera_key(camera_key)
+    streams = [
+        _embed_camera(dataset, vision_encoder, cam, sampling, cache, episodes, batch_size, progress)
+        for cam in cams
+    ]
+    if len(streams) == 1:
+        yield from streams[0]
+        return
+    for parts in zip(*streams, strict=True):
+        episode, indices = parts[0][0], parts[0][1]
+        if any(p[0] != episode or not np.array_equal(p[1], indices) for p in parts):
+            raise RuntimeError(f"cameras {cams} disagree on the frames of episode {episode}")
+        yield episode, indices, torch.cat([p[2] for p in parts], dim=-1)
+
+
+def _embed_camera(
+    dataset,
+    vision_encoder: VisionEncoder,
+    camera_key: str,
+    sampling: FrameSampling | None,
+    cache: EmbeddingCache | None,
+    episodes: list[int] | None,
+    batch_size: int,
+    progress: bool,
+) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
     from kisa_lerobot.data.dataset_io import camera_keys, iter_episodes
 
     sampling = sampling or FrameSampling()

@@ -129,6 +129,17 @@ class KisaAnnotator:
                 "or a checkpoint trained on this one."
             )
 
+    def _check_camera_count(self, camera_key: str) -> None:
+        from kisa_lerobot.encoders.embed import split_camera_key
+
+        given, trained = split_camera_key(camera_key), self.checkpoint.cameras
+        if len(given) != len(trained):
+            raise CheckpointMismatchError(
+                f"This checkpoint watches {len(trained)} camera(s) {trained}; camera_key={camera_key!r} names "
+                f"{len(given)}. Give {len(trained)} camera key(s) joined with '+', in the order of the "
+                "checkpoint's."
+            )
+
     # ---- one episode -------------------------------------------------------------------------------
     def annotate_embeddings(
         self, embeddings: torch.Tensor, indices: np.ndarray, length: int, episode: str = "video"
@@ -141,10 +152,11 @@ class KisaAnnotator:
                 "episodes shorter than 2 frames (lerobot.datasets.dataset_tools.delete_episodes)."
             )
         emb = torch.as_tensor(embeddings).float()
-        if emb.ndim != 2 or emb.shape[1] != self.checkpoint.vision.dim:
+        if emb.ndim != 2 or emb.shape[1] != self.checkpoint.input_dim:
             raise CheckpointMismatchError(
                 f"{episode}: embeddings of shape {tuple(emb.shape)} do not fit this checkpoint, which expects "
-                f"[T, {self.checkpoint.vision.dim}] features of {self.checkpoint.vision.id}."
+                f"[T, {self.checkpoint.input_dim}] features of {self.checkpoint.vision.id} "
+                f"(cameras {self.checkpoint.cameras})."
             )
         if not torch.isfinite(emb).all():
             bad = int((~torch.isfinite(emb)).any(dim=-1).sum())
@@ -172,23 +184,44 @@ class KisaAnnotator:
         )
 
     def annotate_video(
-        self, frames: np.ndarray, skill_library: SkillLibrary | None = None
+        self, frames: np.ndarray | dict[str, np.ndarray], skill_library: SkillLibrary | None = None
     ) -> VideoAnnotation:
-        """Annotate uint8 frames [T, H, W, 3]. ``skill_library`` (optional) must equal the checkpoint's;
-        a different one is refused with the list of differences."""
+        """Annotate uint8 frames [T, H, W, 3]; for a checkpoint that watches several cameras, a dict
+        ``{camera_key: frames}`` with every camera of ``checkpoint.cameras``, all of the same length.
+        ``skill_library`` (optional) must equal the checkpoint's; a different one is refused with the
+        list of differences."""
         check_library(self.library, skill_library)
-        frames = np.asarray(frames)
-        if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
+        cams = self.checkpoint.cameras
+        if not isinstance(frames, dict):
+            if len(cams) > 1:
+                raise ValueError(
+                    f"This checkpoint watches {len(cams)} cameras {cams}; pass annotate_video a dict "
+                    "{camera_key: uint8 frames [T, H, W, 3]} with all of them."
+                )
+            frames = {cams[0]: frames}
+        missing = [c for c in cams if c not in frames]
+        if missing:
             raise ValueError(
-                f"annotate_video expects uint8 frames [T, H, W, 3], got {frames.dtype} {frames.shape}."
+                f"annotate_video: no frames for camera(s) {missing}; the checkpoint watches {cams}."
             )
-        if frames.shape[0] == 0:
+        videos = [np.asarray(frames[c]) for c in cams]
+        for cam, video in zip(cams, videos, strict=True):
+            if video.ndim != 4 or video.shape[-1] != 3 or video.dtype != np.uint8:
+                raise ValueError(
+                    f"annotate_video expects uint8 frames [T, H, W, 3], got {video.dtype} {video.shape} "
+                    f"for {cam}."
+                )
+        lengths = {cam: int(v.shape[0]) for cam, v in zip(cams, videos, strict=True)}
+        if len(set(lengths.values())) > 1:
+            raise ValueError(f"annotate_video: the cameras' videos differ in length: {lengths}.")
+        length = videos[0].shape[0]
+        if length == 0:
             raise EmptyEpisodeError("The video has 0 frames; there is nothing to annotate.")
-        if frames.shape[0] < 2:
+        if length < 2:
             raise EpisodeTooShortError("The video has 1 frame; KISA needs at least 2 frames.")
-        indices = self.checkpoint.sampling.sample_indices(frames.shape[0])
-        emb = self.vision_encoder.encode_frames(frames[indices])
-        return self.annotate_embeddings(emb, indices, frames.shape[0])
+        indices = self.checkpoint.sampling.sample_indices(length)
+        emb = torch.cat([self.vision_encoder.encode_frames(v[indices]) for v in videos], dim=-1)
+        return self.annotate_embeddings(emb, indices, length)
 
     # ---- datasets ----------------------------------------------------------------------------------
     def annotate_episodes(
@@ -207,6 +240,7 @@ class KisaAnnotator:
 
         camera_key = camera_key or self.checkpoint.camera_key
         check_camera(dataset, camera_key)
+        self._check_camera_count(camera_key)
         total = int(dataset.meta.total_episodes)
         wanted = list(range(total)) if episodes is None else [int(e) for e in episodes]
         for e in wanted:  # checked up front: nothing is decoded for a dataset that will fail

@@ -123,6 +123,18 @@ class KisaCheckpoint:
             "peak_selection": self.peak_selection,
         }
 
+    @property
+    def cameras(self) -> list[str]:
+        """The camera keys KISA watches, in the order their embeddings are concatenated."""
+        from kisa_lerobot.encoders.embed import split_camera_key
+
+        return split_camera_key(self.camera_key)
+
+    @property
+    def input_dim(self) -> int:
+        """Width of a frame's features: the vision encoder's, once per camera."""
+        return int(self.vision.dim) * len(self.cameras)
+
     def build_module(self, device: str | torch.device = "cpu") -> TemporalModule:
         """The temporal module with the checkpoint's weights, in eval mode."""
         module = TemporalModule(self.temporal)
@@ -292,10 +304,15 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
     vision = EncoderSpec(**_require(doc, "vision_encoder", cfg_path))
     text = EncoderSpec(**_require(doc, "text_encoder", cfg_path))
     temporal = TemporalConfig(**_require(doc, "temporal", cfg_path))
-    if temporal.input_dim != vision.dim or temporal.text_dim != text.dim:
+    camera_key = _require(doc, "camera_key", cfg_path)
+    from kisa_lerobot.encoders.embed import split_camera_key
+
+    n_cams = len(split_camera_key(camera_key))
+    if temporal.input_dim != vision.dim * n_cams or temporal.text_dim != text.dim:
         raise CheckpointMismatchError(
             f"{cfg_path}: the temporal module takes {temporal.input_dim}-d input and emits {temporal.text_dim}-d, "
-            f"but the encoders are {vision.dim}-d ({vision.id}) and {text.dim}-d ({text.id})."
+            f"but the encoders are {vision.dim}-d ({vision.id}, x {n_cams} camera(s)) and {text.dim}-d "
+            f"({text.id})."
         )
     text_emb = load_file(str(directory / TEXT_FILE))["text_embeddings"]
     if tuple(text_emb.shape) != (len(library), text.dim):
@@ -307,7 +324,7 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
     ckpt = KisaCheckpoint(
         vision=vision,
         text=text,
-        camera_key=_require(doc, "camera_key", cfg_path),
+        camera_key=camera_key,
         library=library,
         temporal=temporal,
         loss=LossConfig(**_require(doc, "loss", cfg_path)),

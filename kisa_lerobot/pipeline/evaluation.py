@@ -32,6 +32,7 @@ from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
 from kisa_lerobot.baselines.kts import KTSConfig, kts_segment
 from kisa_lerobot.baselines.raw_similarity import raw_similarity_segment
 from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
+from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.pipeline.checkpoint import check_library
 from kisa_lerobot.pipeline.predict import (
@@ -199,7 +200,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     ft = results["ft"] = MethodResult("FT- (frame-level fine-tune)", "table1")
     for seed in tqdm(cfg.seeds, desc="FT- seeds", disable=not tcfg.loop.progress):
         aligner = FrameAligner(
-            int(vision_encoder.dim), int(text_encoder.dim), replace(cfg.ft, seed=int(seed))
+            int(data.train[0].embeddings.shape[1]), int(text_encoder.dim), replace(cfg.ft, seed=int(seed))
         )
         aligner.fit(
             [e.embeddings for e in data.train],
@@ -232,8 +233,9 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
 
     # raw backbone similarity: only with an aligned image-text backbone
     aligned = tcfg.vision_encoder in ALIGNED_ENCODERS and tcfg.text_encoder == tcfg.vision_encoder
+    one_camera = len(split_camera_key(tcfg.camera_key)) == 1
     raw = results["raw"] = MethodResult(f"Raw {tcfg.vision_encoder} similarity", "table1")
-    if aligned:
+    if aligned and one_camera:
         val_sims = [_raw_sims(e, text) for e in data.val]
         peak, _ = select_peak_config(val_sims, data.val, tcfg.peak_search, tcfg.peak)
         preds = [
@@ -243,6 +245,8 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         rows = _episode_rows(preds, test, with_skills=True)
         raw.per_episode.append(rows)
         raw.per_seed.append(_mean_row(rows))
+    elif aligned:
+        raw.note = f"n/a: raw similarity scores one camera's features; {tcfg.camera_key!r} names several"
     else:
         raw.note = (
             f"n/a: {tcfg.vision_encoder} + {tcfg.text_encoder} are not an aligned image-text backbone "

@@ -11,13 +11,19 @@ from kisa_lerobot.data.dataset_io import CameraKeyError, camera_keys
 
 
 def check_camera(dataset, camera_key: str) -> None:
-    """``CameraKeyError`` listing the dataset's cameras when ``camera_key`` is not one of them."""
+    """``CameraKeyError`` listing the dataset's cameras when a camera of ``camera_key`` (one key, or
+    several joined with ``+``) is not one of them."""
+    from kisa_lerobot.encoders.embed import split_camera_key
+
     keys = camera_keys(dataset)
-    if camera_key not in keys:
-        raise CameraKeyError(
-            f"Camera {camera_key!r} is not in dataset {dataset.repo_id}; available camera keys: {keys}. "
-            "Pass one of them (e.g. --camera_key=" + (keys[0] if keys else "<none>") + ")."
-        )
+    for cam in split_camera_key(camera_key):
+        if cam not in keys:
+            raise CameraKeyError(
+                f"Camera {cam!r} is not in dataset {dataset.repo_id}; available camera keys: {keys}. "
+                "Pass one of them, or several joined with '+' (e.g. --camera_key="
+                + ("+".join(keys) if keys else "<none>")
+                + ")."
+            )
 
 
 class PhaseTimes(defaultdict):

@@ -256,6 +256,7 @@ class TrainConfig:
     # held-out split: a second dataset, or else this fraction of the training dataset's episodes
     val_root: str | None = None
     val_fraction: float = 0.2
+    # one camera, or several joined with '+' (their embeddings are concatenated per frame)
     camera_key: str = "observation.images.static"
     # skill library JSON; default: the dataset's meta/skills.json (needed for datasets labelled only
     # with language_persistent subtask rows by other tools)
@@ -287,10 +288,11 @@ class TrainConfig:
 def make_template(
     cfg: TrainConfig, vision_encoder, text_encoder, library, extra: dict | None = None
 ) -> KisaCheckpoint:
+    from kisa_lerobot.encoders.embed import split_camera_key
     from kisa_lerobot.encoders.sampling import FrameSampling
 
     temporal = TemporalConfig(
-        input_dim=int(vision_encoder.dim),
+        input_dim=int(vision_encoder.dim) * len(split_camera_key(cfg.camera_key)),
         text_dim=int(text_encoder.dim),
         num_layers=cfg.num_layers,
         num_heads=cfg.num_heads,
