@@ -72,15 +72,6 @@ class LoopConfig:
     save_every: int = 500
     grad_clip: float = 1.0
     progress: bool = True
-    # Probability that a training episode is cut to start at one of its later segment boundaries
-    # (uniformly chosen) instead of frame 0: the module then also learns from histories that begin
-    # mid-demonstration, which multiplies the distinct (history, segment) pairs of a small labelled
-    # set. 0 = the paper's whole episodes.
-    segment_crop: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.segment_crop <= 1.0:
-            raise ValueError(f"LoopConfig.segment_crop must be in [0, 1], got {self.segment_crop}.")
 
 
 @dataclass
@@ -91,30 +82,11 @@ class TrainResult:
     step: int
 
 
-def crop_at_segment(embeddings: torch.Tensor, segments: list, k: int) -> tuple[torch.Tensor, list]:
-    """The episode from the start of its segment ``k`` on, segments renumbered from frame 0."""
-    s0 = int(segments[k][0])
-    return embeddings[s0:], [(a - s0, b - s0, skill) for a, b, skill in segments[k:]]
-
-
-def _batch(
-    episodes: list[LabelledEpisode],
-    picks: list[int],
-    device,
-    segment_crop: float = 0.0,
-    gen: torch.Generator | None = None,
-) -> EpisodeBatch:
-    frames, segments = [], []
-    for i in picks:
-        emb, segs = episodes[i].embeddings, episodes[i].segments
-        # no random draw at all when cropping is off: runs without it stay bit-identical
-        if segment_crop > 0 and len(segs) > 1 and float(torch.rand((), generator=gen)) < segment_crop:
-            k = int(torch.randint(1, len(segs), (), generator=gen))
-            if emb.shape[0] - int(segs[k][0]) >= 2:
-                emb, segs = crop_at_segment(emb, segs, k)
-        frames.append(emb)
-        segments.append(segs)
-    return EpisodeBatch.from_episodes(frames, segments, [episodes[i].episode_index for i in picks]).to(device)
+def _batch(episodes: list[LabelledEpisode], picks: list[int], device) -> EpisodeBatch:
+    eps = [episodes[i] for i in picks]
+    return EpisodeBatch.from_episodes(
+        [e.embeddings for e in eps], [e.segments for e in eps], [e.episode_index for e in eps]
+    ).to(device)
 
 
 @torch.no_grad()
@@ -220,8 +192,7 @@ def train_kisa(
     last_loss = math.nan
     while step < loop.steps:
         picks = torch.randperm(len(train_eps), generator=gen)[: loop.batch_size].tolist()
-        batch = _batch(train_eps, picks, device, loop.segment_crop, gen)
-        out = kisa_loss(module, batch, text.to(device), template.loss, gen)
+        out = kisa_loss(module, _batch(train_eps, picks, device), text.to(device), template.loss, gen)
         opt.zero_grad(set_to_none=True)
         out["loss"].backward()
         if loop.grad_clip > 0:

@@ -64,34 +64,3 @@ def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(labell
         torch.testing.assert_close(resumed.module.state_dict()[k], v, rtol=1e-5, atol=1e-6)
     assert [h["step"] for h in resumed.history] == [6, 10, 12]  # the 6-step run logged its end
     assert load_checkpoint(tmp_path / "b_at_6").step == 6
-
-
-def test_segment_crop_starts_episodes_at_segment_boundaries(trained, vision, text):
-    from kisa_lerobot.pipeline.training import _batch
-
-    _, _, cfg = trained
-    episodes = prepare_training_data(cfg, vision, text).train
-    picks = list(range(len(episodes)))
-    whole = _batch(episodes, picks, "cpu")
-    assert torch.equal(
-        _batch(episodes, picks, "cpu", 0.0, torch.Generator().manual_seed(1)).frames, whole.frames
-    )
-    starts = []
-    for seed in range(6):
-        cropped = _batch(episodes, picks, "cpu", 1.0, torch.Generator().manual_seed(seed))
-        for b, ep in enumerate(episodes):
-            n = int(cropped.lengths[b])
-            s0 = ep.embeddings.shape[0] - n
-            assert s0 in [seg[0] for seg in ep.segments[1:]]  # always a later segment's first frame
-            torch.testing.assert_close(cropped.frames[b, :n], ep.embeddings[s0:])
-            # the cut episode's segments are the original ones from there on, renumbered from 0
-            k = [seg[0] for seg in ep.segments].index(s0)
-            assert cropped.segment_start[b, 0] == 0 and cropped.segment_id[b, 0] == 0
-            assert int(cropped.segment_end[b, 0]) == ep.segments[k][1] - s0
-            assert cropped.skill_index[b, :n].tolist() == ep.sampled_skills[s0:].tolist()
-            starts.append((b, s0))
-    assert len(set(starts)) > len(episodes)  # different seeds cut at different boundaries
-    again = _batch(episodes, picks, "cpu", 1.0, torch.Generator().manual_seed(0))
-    assert torch.equal(
-        again.frames, _batch(episodes, picks, "cpu", 1.0, torch.Generator().manual_seed(0)).frames
-    )
