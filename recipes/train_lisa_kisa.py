@@ -50,9 +50,11 @@ Table-4 ordering is noise (one success in 48 chains decides it; see README).
   (measured), so a 128-batch step is ~1.1 s on one CPU core: 20k steps ~6 h per run, 15 runs ~45 h
   with 2 at a time. With CUDA the update is negligible and ``train_num_workers=4`` loaders cut the
   data time ~4x: ~1.5-2 h per run, ~9 h for 15 runs with ``--train_jobs=3`` on 16 cores;
-- evaluation: 1000 chains take ~9 min for a policy that fails early and up to ~44 min for one
-  that uses every step budget on 2 env workers (benchmarks/bench_eval.py): 2-10 h for 15 policies,
-  less with ``--eval_envs=8`` on more cores.
+- evaluation: 1000 chains MEASURED at 541 s (9.0 min, 334 env steps/s, 2 env workers) for the
+  quick preset's LISA+KISA, which fails early (``benchmarks/bench_eval.py --num_chains=1000
+  --task_set=articulated --instruction_mode=chain``); a policy that used every step budget would
+  need ~45 min (extrapolated from the same steps/s): 2-10 h for 15 policies, less with
+  ``--eval_envs=8`` on more cores.
 """
 
 from __future__ import annotations
