@@ -25,6 +25,7 @@ from tqdm import tqdm
 from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment
 from kisa_lerobot.data.skill_library import SkillLibrary
 from kisa_lerobot.encoders.base import NonFiniteEmbeddingError
+from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.encoders.sampling import EmptyEpisodeError
 from kisa_lerobot.pipeline.checkpoint import (
     CheckpointMismatchError,
@@ -130,8 +131,6 @@ class KisaAnnotator:
             )
 
     def _check_camera_count(self, camera_key: str) -> None:
-        from kisa_lerobot.encoders.embed import split_camera_key
-
         given, trained = split_camera_key(camera_key), self.checkpoint.cameras
         if len(given) != len(trained):
             raise CheckpointMismatchError(

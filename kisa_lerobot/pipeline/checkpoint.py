@@ -32,6 +32,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from kisa_lerobot.data.skill_library import SkillLibrary
+from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.encoders.sampling import FrameSampling
 from kisa_lerobot.model.inference import PeakConfig
 from kisa_lerobot.model.losses import LossConfig
@@ -126,8 +127,6 @@ class KisaCheckpoint:
     @property
     def cameras(self) -> list[str]:
         """The camera keys KISA watches, in the order their embeddings are concatenated."""
-        from kisa_lerobot.encoders.embed import split_camera_key
-
         return split_camera_key(self.camera_key)
 
     @property
@@ -305,8 +304,6 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
     text = EncoderSpec(**_require(doc, "text_encoder", cfg_path))
     temporal = TemporalConfig(**_require(doc, "temporal", cfg_path))
     camera_key = _require(doc, "camera_key", cfg_path)
-    from kisa_lerobot.encoders.embed import split_camera_key
-
     n_cams = len(split_camera_key(camera_key))
     if temporal.input_dim != vision.dim * n_cams or temporal.text_dim != text.dim:
         raise CheckpointMismatchError(

@@ -8,13 +8,12 @@ import time
 from collections import defaultdict
 
 from kisa_lerobot.data.dataset_io import CameraKeyError, camera_keys
+from kisa_lerobot.encoders.embed import split_camera_key
 
 
 def check_camera(dataset, camera_key: str) -> None:
     """``CameraKeyError`` listing the dataset's cameras when a camera of ``camera_key`` (one key, or
     several joined with ``+``) is not one of them."""
-    from kisa_lerobot.encoders.embed import split_camera_key
-
     keys = camera_keys(dataset)
     for cam in split_camera_key(camera_key):
         if cam not in keys:
