@@ -98,6 +98,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_heads=2,
         kisa_image_size=64,
         kisa_num_frames=30,
+        kisa_camera_key="observation.images.static",
         weak_ft_steps=20,
         policy_seeds=1,
         policy_steps=2,
@@ -129,6 +130,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_heads=4,
         kisa_image_size=64,
         kisa_num_frames=50,
+        kisa_camera_key="observation.images.static",
         weak_ft_steps=300,
         policy_seeds=3,
         policy_steps=450,
@@ -160,6 +162,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_heads=4,
         kisa_image_size=112,
         kisa_num_frames=100,
+        kisa_camera_key="observation.images.static",
         weak_ft_steps=2000,
         policy_seeds=3,
         policy_steps=20000,
@@ -215,6 +218,10 @@ class StudyConfig:
     kisa_heads: int | None = None
     kisa_image_size: int | None = None
     kisa_num_frames: int | None = None
+    kisa_camera_key: str | None = None
+    """The camera(s) KISA and the weak annotator watch; several joined with '+', e.g.
+    "observation.images.static+observation.images.gripper" (the demos then also render the gripper
+    camera)."""
     weak_ft_steps: int | None = None
     policy_seeds: int | None = None
     policy_steps: int | None = None
@@ -273,7 +280,8 @@ def resolve(cfg: StudyConfig) -> Resolved:
 
 # ---------------------------------------------------------------------------------------- stages
 def _demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test: int):
-    from kisa_lerobot.sim.playtable.demos import DemoConfig
+    from kisa_lerobot.encoders.embed import split_camera_key
+    from kisa_lerobot.sim.playtable.demos import GRIPPER_KEY, DemoConfig
 
     return DemoConfig(
         output_dir=str(out),
@@ -286,7 +294,7 @@ def _demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test:
         perturb_actions=r.demo_perturb,
         seed=seed,
         static_size=r.static_size,
-        gripper_camera=False,
+        gripper_camera=GRIPPER_KEY in split_camera_key(r.kisa_camera_key),
         shard_size=max(1, min(10, -(-max(train, 1) // max(1, r.demo_workers)))),
         workers=r.demo_workers,
         contact_sheet=True,
@@ -339,6 +347,7 @@ def _train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
         val_root=str(demos["labelled_test"]),
         output_dir=str(out),
         cache_dir=str(cache),
+        camera_key=r.kisa_camera_key,
         image_size=r.kisa_image_size,
         num_frames=r.kisa_num_frames,
         num_layers=r.kisa_layers,
@@ -480,14 +489,14 @@ def stage_policy_data(
             labelled,
             read_annotations(labelled),
             enc.vision,
-            "observation.images.static",
+            r.kisa_camera_key,
             sampling,
             EmbeddingCache(cache),
             progress=r.progress,
         )
         weak = WeakAnnotator.fit(eps, enc.text.encode_texts(list(library.texts)), library, cfg, r.progress)
         ds = open_dataset(None, root=video_root)
-        pred = weak.annotate_dataset(ds, enc.vision, "observation.images.static", sampling, cache, r.progress)
+        pred = weak.annotate_dataset(ds, enc.vision, r.kisa_camera_key, sampling, cache, r.progress)
         path = write_variant(
             gt["root"],
             pred,

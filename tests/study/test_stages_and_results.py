@@ -108,3 +108,22 @@ def test_streaming_and_learning_rate_flags(tmp_path):
     assert not any("multiprocessing_context" in f for f in cmd("lcbc", num_workers=1, device="cuda"))
     with pytest.raises(ValueError, match="num_workers >= 1"):
         cmd("lcbc", streaming=True)
+
+
+def test_kisa_camera_key_reaches_the_demos_and_kisa(tmp_path, monkeypatch):
+    import importlib.util
+    import sys
+
+    from study_helpers import RECIPE
+
+    spec = importlib.util.spec_from_file_location("train_lisa_kisa", RECIPE)
+    recipe = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, recipe)  # dataclasses look their module up there
+    spec.loader.exec_module(recipe)
+    both = "observation.images.static+observation.images.gripper"
+    demos = {"labelled_train": tmp_path / "t", "labelled_test": tmp_path / "v"}
+    for camera_key, gripper in ((None, False), (both, True)):
+        r = recipe.resolve(recipe.StudyConfig(preset="ci", kisa_camera_key=camera_key))
+        assert recipe._demo_config(r, "labelled", tmp_path, 0, 1, 1).gripper_camera is gripper
+        train = recipe._train_config(r, demos, tmp_path / "kisa", tmp_path / "cache")
+        assert train.camera_key == (camera_key or "observation.images.static")
