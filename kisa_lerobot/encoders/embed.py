@@ -8,8 +8,8 @@ Several cameras can be watched at once: ``camera_key`` may join feature keys wit
 (``observation.images.static+observation.images.gripper``). Each camera is embedded and cached on its
 own and a frame's embedding is the concatenation, in the order given. This matters on tabletop
 scenes: from a static view a block is a few pixels, the wrist camera sees it turn (measured on
-Playtable: a supervised probe's per-segment skill accuracy rose from 49% with the static camera to
-66% with both).
+Playtable, same demos and settings: KISA's test F1@100 39% -> 51%, top-1 40% -> 55% with both; see
+the README).
 """
 
 from __future__ import annotations
