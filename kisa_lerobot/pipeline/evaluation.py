@@ -261,6 +261,8 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         "val_episodes": len(data.val),
         "seeds": list(cfg.seeds),
         "ablation_seeds": ablation_seeds,
+        "ablations": list(cfg.ablations),
+        "camera_key": tcfg.camera_key,
         "vision_encoder": vision_encoder.name,
         "text_encoder": text_encoder.name,
         "sampling": sampling.id,
@@ -330,8 +332,9 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
         "",
         f"Test split `{meta['test_root']}`: {meta['test_episodes']} episodes; trained on {meta['train_episodes']} "
         f"episodes, peaks chosen on {meta['val_episodes']} validation episodes; seeds {meta['seeds']} "
-        f"(ablations: {meta.get('ablation_seeds', meta['seeds'])}); "
-        f"{meta['steps']} steps; encoders `{meta['vision_encoder']}` / `{meta['text_encoder']}`; sampling `{meta['sampling']}`.",
+        + (f"(ablations on seeds {meta['ablation_seeds']}); " if meta["ablations"] else "(no ablations); ")
+        + f"{meta['steps']} steps; camera(s) `{meta['camera_key']}`; encoders `{meta['vision_encoder']}` / "
+        f"`{meta['text_encoder']}`; sampling `{meta['sampling']}`.",
         "Figures: mean over test episodes per run, then mean ± std over runs (seeds). @100 = the paper's "
         "protocol (videos resampled to 100 frames, ±2 frames, one-to-one matching); native = native frames "
         "with the same window scaled to the episode. UVD and KTS name no skills (top-1 n/a).",

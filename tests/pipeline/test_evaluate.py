@@ -42,6 +42,7 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
     out = run_evaluation(cfg, vision, text)
     md = (tmp_path / "eval" / "table.md").read_text()
     assert "## Table 1" in md and "## Table 3" in md
+    assert "(ablations on seeds [1])" in md and "camera(s) `observation.images.top`" in md
     for row in (
         "| KISA |",
         "| FT- (frame-level fine-tune) |",
