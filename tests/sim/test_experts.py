@@ -125,3 +125,29 @@ def test_unperturbed_expert_labels_are_its_actions(physics_env, rng):
         action = expert.act(physics_env.unwrapped)
         assert np.array_equal(action, expert.label)
         physics_env.step(action)
+
+
+@pytest.mark.parametrize("led", [False, True])
+def test_button_expert_demonstrates_a_half_pressed_button(physics_env, led):
+    """The demos must show the button part-way down for several steps with the expert still pressing:
+    a policy cloned from a full-speed press (untouched to toggled in about one step) stalls when it
+    arrives a few millimetres short."""
+    from kisa_lerobot.sim.playtable.scene import BUTTON_ON_DEPTH
+    from kisa_lerobot.sim.playtable.state import BUTTON, SymbolicState
+
+    task = "turn_off_led" if led else "turn_on_led"
+    physics_env.reset(seed=3, options={"initial_state": SymbolicState(led=led), "tasks": [task]})
+    seen: list[tuple[float, float]] = []  # (button depth before the action, commanded dz)
+    depth = [float(physics_env.scene_obs()[BUTTON])]
+
+    def record(action, info):
+        seen.append((depth[-1], float(action[2])))
+        depth.append(float(physics_env.scene_obs()[BUTTON]))
+
+    ok, _ = run_expert(physics_env, task, np.random.default_rng(0), on_step=record)
+    assert ok, f"{task} failed"
+    half = [dz for d, dz in seen if 0.002 < d < BUTTON_ON_DEPTH]
+    assert len(half) >= 2, (
+        f"the button was part-way down for {len(half)} step(s): {np.round(depth, 4).tolist()}"
+    )
+    assert all(dz < 0 for dz in half), "the expert stopped pushing on a half-pressed button"

@@ -38,6 +38,7 @@ from kisa_lerobot.sim.playtable.state import BLOCKS, DRAWER, GRIPPER, SLIDER, SW
 
 OPEN, CLOSE = 1.0, -1.0
 Z_SAFE = 0.19  # transit height of the tcp above the desk
+PRESS_SPEED = 0.25  # cap on |action| while pressing the button (5 mm / step)
 GRASP_CLEAR = 0.036  # tcp height above the supporting surface when grasping (pad bottoms 6 mm above it)
 Target = Callable[[PlaytableEnv], tuple[np.ndarray, float]]
 
@@ -402,7 +403,13 @@ class Expert:
         yaw = hand_yaw(env)
         out = self._transit(env, (x, y), yaw, CLOSE, z=Z_SAFE)
         press_z = S.BUTTON_TOP + 0.03 - self._u(0.013, 0.016)
-        out.append(self._move_to((x, y, press_z), yaw, CLOSE, tol=0.003, name="press", max_steps=30))
+        # Descend fast to just above the cap, then press slowly: a full-speed press goes from untouched to
+        # toggled in one step, so the demos never show a half-pressed button, and a cloned policy that
+        # arrives a few millimetres short stalls there (measured: hovering at 2-6 mm depth, 10 needed).
+        out.append(self._move_to((x, y, S.BUTTON_TOP + 0.045), yaw, CLOSE, tol=0.006, name="above"))
+        press = self._move_to((x, y, press_z), yaw, CLOSE, tol=0.003, name="press", max_steps=30)
+        press.speed = PRESS_SPEED
+        out.append(press)
         out.append(self._wait(CLOSE, 2))
         out.append(self._move_to((x, y, 0.12), yaw, CLOSE, tol=0.01, name="up"))
         return out
