@@ -5,13 +5,17 @@ them, so each string is embedded once per process. The encoder is deliberately n
 ``nn.Module`` attribute of the policy: it is frozen, shipped by a PyPI wheel, and must not be
 written into (or expected from) the policy's ``model.safetensors``.
 
-Two views are offered: the pooled, unit-norm sentence embedding (LCBC's conditioning, the same
-vector as ``kisa_lerobot.encoders.minilm.MiniLMEncoder.encode_texts``) and the per-token hidden
-states (LISA's skill predictor attends over instruction tokens).
+Three views are offered: the pooled, unit-norm sentence embedding (LCBC's conditioning, the same
+vector as ``kisa_lerobot.encoders.minilm.MiniLMEncoder.encode_texts``), the per-token hidden
+states (LISA's skill predictor attends over instruction tokens) and one pooled embedding per
+clause of a chained instruction ("open the drawer, then press the button"), for a skill predictor
+that must find the current step of a chain: a clause's embedding names its skill the same way in
+every chain it appears in, while token states of a whole chain mix its clauses.
 """
 
 from __future__ import annotations
 
+import re
 import threading
 from functools import lru_cache
 
@@ -22,6 +26,16 @@ from kisa_lerobot.encoders.minilm import FEATURE_DIM, MiniLMEncoder
 
 TEXT_DIM = FEATURE_DIM
 SUPPORTED_ENCODERS = ("minilm",)
+DEFAULT_CLAUSE_SEPARATOR = r"\s*(?:[,;.]\s*)?\bthen\b\s*|\s*[;.]\s+"
+"""Splits "a, then b", "a then b", "a. Then b", "a; b" and "a. b" into clauses (matched ignoring case)."""
+
+
+def split_clauses(text: str, separator: str = DEFAULT_CLAUSE_SEPARATOR) -> list[str]:
+    """The non-empty clauses of ``text`` split at the regular expression ``separator`` (the whole text
+    when nothing matches); a trailing full stop is dropped."""
+    parts = [p.strip().rstrip(".").strip() for p in re.split(separator, text, flags=re.IGNORECASE)]
+    parts = [p for p in parts if p]
+    return parts or [text.strip()]
 
 
 class InstructionEmbedder:
@@ -46,6 +60,24 @@ class InstructionEmbedder:
         if self._encoder is None:
             self._encoder = _load_minilm()
         return self._encoder
+
+    def clauses(
+        self, texts, separator: str = DEFAULT_CLAUSE_SEPARATOR, device: torch.device | str = "cpu"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-clause unit-norm sentence embeddings [B, K, 384] (K = most clauses in the batch, in
+        order) and a validity mask [B, K]."""
+        texts = self._check(texts)
+        split = [split_clauses(t, separator) for t in texts]
+        flat = self.pooled([c for parts in split for c in parts])
+        length = max(len(parts) for parts in split)
+        out = torch.zeros(len(texts), length, self.dim)
+        mask = torch.zeros(len(texts), length, dtype=torch.bool)
+        pos = 0
+        for i, parts in enumerate(split):
+            out[i, : len(parts)] = flat[pos : pos + len(parts)]
+            mask[i, : len(parts)] = True
+            pos += len(parts)
+        return out.to(device), mask.to(device)
 
     @staticmethod
     def _check(texts) -> list[str]:

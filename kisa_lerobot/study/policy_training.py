@@ -59,6 +59,9 @@ class PolicyRun:
     """LISA's skill-predictor learning rate (None: the policy's default, paper 1e-5)."""
     action_history: bool | None = None
     """Past actions as decision-transformer tokens (None: the policy's default, True as in the paper)."""
+    instruction_view: str | None = None
+    """What LISA's skill predictor reads of the instruction, 'tokens' or 'clauses' (None: the policy's
+    default, tokens as in the paper); LCBC always reads the pooled sentence embedding."""
     streaming: bool = False
     """Read the dataset through LeRobot's StreamingLeRobotDataset (needs num_workers >= 1): sequential
     parquet reads plus a 1000-frame shuffle buffer, ~10x cheaper per sample on CPU than map-style
@@ -85,6 +88,8 @@ class PolicyRun:
         tuned = [f"--policy.optimizer_lr={self.lr}"] if self.lr is not None else []
         if policy_type == "lisa" and self.skill_predictor_lr is not None:
             tuned.append(f"--policy.skill_predictor_lr={self.skill_predictor_lr}")
+        if policy_type == "lisa" and self.instruction_view is not None:
+            tuned.append(f"--policy.instruction_view={self.instruction_view}")
         if self.action_history is not None:
             tuned.append(f"--policy.action_history={str(self.action_history).lower()}")
         if self.streaming:

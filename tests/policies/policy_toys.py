@@ -49,13 +49,15 @@ CHAINS = ((0, 1), (1, 2), (2, 3), (3, 0))
 """Four two-step chains: each skill is first in one chain and second in another."""
 
 
-def chain_batch(b: int, t: int, g: torch.Generator) -> tuple[dict, torch.Tensor]:
+def chain_batch(b: int, t: int, g: torch.Generator, chains=None) -> tuple[dict, torch.Tensor]:
     """Instruction "A, then B" from ``CHAINS``; state[0] is +1 until the first subtask is done, then -1
     (like a drawer-open flag). Current skill = A before the switch, B after: neither the instruction
-    nor the state alone decides it (skill predictor toy). The switch may fall inside the window."""
-    chain = torch.randint(0, len(CHAINS), (b,), generator=g)
-    first = torch.tensor([CHAINS[c][0] for c in chain])
-    second = torch.tensor([CHAINS[c][1] for c in chain])
+    nor the state alone decides it (skill predictor toy). The switch may fall inside the window.
+    ``chains``: (first, second) instruction pairs to draw from (default ``CHAINS``)."""
+    chains = CHAINS if chains is None else chains
+    chain = torch.randint(0, len(chains), (b,), generator=g)
+    first = torch.tensor([chains[c][0] for c in chain])
+    second = torch.tensor([chains[c][1] for c in chain])
     switch = torch.randint(-t, t, (b,), generator=g)  # window position where the flag flips
     done = torch.arange(t)[None] >= switch[:, None]  # [B, T]
     skill = torch.where(done, second[:, None], first[:, None])

@@ -92,19 +92,29 @@ def test_streaming_and_learning_rate_flags(tmp_path):
         return PolicyRun(method, 0, tmp_path / "d", "local/x", tmp_path / "o", 10, 4, **kw).command()
 
     lisa = cmd(
-        "lisa_gt", num_workers=1, lr=1e-3, skill_predictor_lr=2e-4, streaming=True, action_history=False
+        "lisa_gt",
+        num_workers=1,
+        lr=1e-3,
+        skill_predictor_lr=2e-4,
+        streaming=True,
+        action_history=False,
+        instruction_view="clauses",
     )
     for flag in (
         "--policy.action_history=false",
+        "--policy.instruction_view=clauses",
         "--policy.optimizer_lr=0.001",
         "--policy.skill_predictor_lr=0.0002",
         "--dataset.streaming=true",
         "--dataloader_multiprocessing_context=fork",
     ):
         assert flag in lisa
-    lcbc = cmd("lcbc", lr=1e-3, skill_predictor_lr=2e-4)  # LCBC has no skill predictor
+    lcbc = cmd("lcbc", lr=1e-3, skill_predictor_lr=2e-4, instruction_view="clauses")  # no skill predictor
     assert "--policy.optimizer_lr=0.001" in lcbc
-    assert not any(f.startswith(("--policy.skill_predictor_lr", "--dataset.streaming")) for f in lcbc)
+    assert not any(
+        f.startswith(("--policy.skill_predictor_lr", "--policy.instruction_view", "--dataset.streaming"))
+        for f in lcbc
+    )
     assert not any("multiprocessing_context" in f for f in cmd("lcbc", num_workers=1, device="cuda"))
     with pytest.raises(ValueError, match="num_workers >= 1"):
         cmd("lcbc", streaming=True)

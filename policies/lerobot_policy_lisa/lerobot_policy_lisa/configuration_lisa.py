@@ -18,13 +18,16 @@ transformer over (state, action) tokens) acts given that skill.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 
 from kisa_lerobot.policy_common.config import HistoryWindowConfig
+from kisa_lerobot.policy_common.text import DEFAULT_CLAUSE_SEPARATOR
 
 SKILL_SOURCES = ("vq", "annotations")
+INSTRUCTION_VIEWS = ("tokens", "clauses")
 
 
 @PreTrainedConfig.register_subclass("lisa")
@@ -45,6 +48,13 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     """Past actions as tokens of the decision transformer (paper). False = a state-only history window,
     which avoids copying the previous action when demonstrations are few (the small study presets)."""
     text_encoder: str = "minilm"
+    instruction_view: str = "tokens"
+    """What the skill predictor reads of the instruction: 'tokens' (MiniLM's per-token states, the
+    paper) or 'clauses' (one MiniLM sentence embedding per clause, split at ``clause_separator``): for
+    chained instructions each clause then names its skill the same way in every chain, so the
+    predictor only has to learn which clause is current."""
+    clause_separator: str = DEFAULT_CLAUSE_SEPARATOR
+    """Regular expression between clauses (instruction_view=clauses)."""
     max_instruction_tokens: int = 64
     """MiniLM tokens of the instruction the skill predictor reads; a 5-task Playtable chain instruction
     is ~40 tokens, so 32 would cut off its last task(s)."""
@@ -92,6 +102,17 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
                 f"--policy.skill_source={self.skill_source!r} is not one of {SKILL_SOURCES}: "
                 "use 'vq' for skill discovery or 'annotations' for a KISA / ground-truth annotated dataset."
             )
+        if self.instruction_view not in INSTRUCTION_VIEWS:
+            raise ValueError(
+                f"--policy.instruction_view={self.instruction_view!r} is not one of {INSTRUCTION_VIEWS}: "
+                "'tokens' reads MiniLM's token states, 'clauses' one embedding per clause of the instruction."
+            )
+        try:
+            re.compile(self.clause_separator)
+        except re.error as err:
+            raise ValueError(
+                f"--policy.clause_separator={self.clause_separator!r} is not a valid regular expression: {err}"
+            ) from err
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         self.check_sizes()

@@ -231,6 +231,12 @@ class LISAPolicy(PreTrainedPolicy):
             )
         return skills
 
+    def _instruction(self, tasks: list[str], device) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the skill predictor reads of the instructions (``instruction_view``): [B, L, 384] + mask."""
+        if self.config.instruction_view == "clauses":
+            return self.text.clauses(tasks, self.config.clause_separator, device)
+        return self.text.tokens(tasks, device)
+
     def _embed_skills(self, skills: torch.Tensor) -> torch.Tensor:
         idx = torch.where(skills < 0, torch.full_like(skills, self.config.num_skills), skills)
         return self.skill_embedding(idx)
@@ -249,7 +255,7 @@ class LISAPolicy(PreTrainedPolicy):
         b, t = states.shape[:2]
         device = states.device
         tasks = tasks_of(batch, b)
-        text, text_mask = self.text.tokens(tasks, device)
+        text, text_mask = self._instruction(tasks, device)
         j0 = self._decision_positions(batch, t, device)
         rows = torch.arange(b, device=device)
         hl_valid = valid & (torch.arange(t, device=device)[None] <= j0[:, None])
@@ -292,7 +298,7 @@ class LISAPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def choose_skills(self, tasks: list[str], states: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """High level at the last window position: skill indices [B] (annotations) or codes [B, code_dim]."""
-        text, text_mask = self.text.tokens(tasks, states.device)
+        text, text_mask = self._instruction(tasks, states.device)
         out = self.skill_predictor(text, text_mask, states, valid)[:, -1]
         if self.vq is None:
             return out.argmax(-1)
