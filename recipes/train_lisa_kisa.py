@@ -30,17 +30,19 @@ state-only history (``--policy.action_history=false``): with 40 demos a decision
 sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
 0.15, mean action 0.23; state-only 0.10 both ways).
 
-Runtime. ``--preset quick`` measured 13 min 29 s here (2 cores, nothing else running): demos 118 s
-(60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 34 s, annotation 24 s, 15
-lerobot-train runs of 450 x 64 samples 473 s (2 at a time; LCBC ~52 s, LISA ~62 s each), 15
-evaluations of 16 chains 155 s. Every run writes its figures to ``wall_times.json``. The small
+Runtime. ``--preset quick`` measured 12 min 51 s here (2 cores, nothing else running): demos 135 s
+(60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 46 s, annotation 34 s, 15
+lerobot-train runs of 360 x 64 samples 425 s (2 at a time), 15 evaluations of 12 chains 123 s. Every
+run writes its figures to ``wall_times.json``. (At 450 steps and 16 chains the same preset took
+13 min 29 s in an earlier session and 16 min 22 s on this machine later, hence the cut.) The small
 presets use Playtable's 8 articulated tasks (``--task_set``): with tens of demos over all 34 tasks
-no method completed a subtask. What limits them (measured on this data): LISA's skill predictor
-picks the first skill of an unseen chain right in only ~half the cases (18-21 of 40 at 200 demos
-x 800 steps; 12 of 40 at 40 demos), and the low level, even when handed the right skill, misses
-the handle by a few millimetres and drifts; LISA+GT reached 0.20 average length on 20 chains with
-200 demos x 800 steps (one seed), which does not fit 15 minutes for 15 runs. At the quick size the
-Table-4 ordering is noise (one success in 48 chains decides it; see README).
+no method completed a subtask. What limits them (measured): the low level — handed the true current
+skill, LISA+GT's completed under half of the first subtasks (100 demos, 3000 steps); the high level
+— its first skill of an unseen chain (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100
+chains reading tokens, 0.54 reading clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why
+the small presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the
+quick size). At the quick size only LISA+GT completes any subtask; 5x larger (README) the ordering
+LCBC < LISA < LISA+KISA < LISA+GT appears on the mean, at average lengths 0.03-0.15.
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
@@ -107,6 +109,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         skill_predictor_lr=1e-3,
         train_streaming=True,
         policy_action_history=False,
+        lisa_instruction_view="clauses",
         train_jobs=2,
         train_num_workers=1,
         eval_chains=2,
@@ -133,15 +136,16 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_camera_key="observation.images.static",
         weak_ft_steps=300,
         policy_seeds=3,
-        policy_steps=450,
+        policy_steps=360,
         policy_batch_size=64,
         policy_lr=1e-3,
         skill_predictor_lr=1e-3,
         train_streaming=True,
         policy_action_history=False,
+        lisa_instruction_view="clauses",
         train_jobs=2,
         train_num_workers=1,
-        eval_chains=16,
+        eval_chains=12,
         eval_envs=2,
     ),
     "full": dict(
@@ -171,6 +175,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         skill_predictor_lr=1e-5,
         train_streaming=False,
         policy_action_history=True,
+        lisa_instruction_view="tokens",
         train_jobs=1,
         train_num_workers=4,
         eval_chains=1000,
@@ -234,6 +239,9 @@ class StudyConfig:
     policy_action_history: bool | None = None
     """Past actions as decision-transformer tokens (paper: True). The small presets use False: with
     40 demos the model copies its previous action (teacher-forced action MSE 0.03 vs 0.15 free-running)."""
+    lisa_instruction_view: str | None = None
+    """What every LISA variant's skill predictor reads of the chain instruction: 'tokens' (paper) or
+    'clauses' (one MiniLM embedding per clause; --policy.instruction_view). LCBC is unchanged."""
     train_streaming: bool | None = None
     """lerobot-train --dataset.streaming (small presets: ~10x cheaper data loading on CPU, local shuffle)."""
     train_jobs: int | None = None
@@ -569,6 +577,7 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 skill_predictor_lr=r.skill_predictor_lr,
                 streaming=r.train_streaming,
                 action_history=r.policy_action_history,
+                instruction_view=r.lisa_instruction_view,
             )
             conf = {"command": run.command()[1:]}
             stage = Stage(f"policies/{m}/seed{seed}", d, conf)
