@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
+from tqdm import tqdm
 
 INSTRUCTIONS = ("open the drawer", "push the red block to the left", "turn on the led", "lift the blue block")
 
@@ -75,3 +76,42 @@ def chain_batch(b: int, t: int, g: torch.Generator, chains=None) -> tuple[dict, 
         "timestamp": torch.zeros(b),  # frame 0 mod H: the decision is at the last window position
     }
     return batch, skill[:, -1]
+
+
+def train_toy(policy, make_batch, steps: int) -> list[dict]:
+    """``steps`` Adam steps of the policy's own ``forward`` on ``make_batch()``; the per-step infos."""
+    opt = torch.optim.Adam(policy.get_optim_params())
+    policy.train()
+    infos = []
+    for _ in tqdm(range(steps), desc="toy training", leave=False):
+        loss, info = policy(make_batch())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        infos.append(info)
+    return infos
+
+
+def chain_policy(instruction_view: str = "tokens"):
+    """A LISA (annotations) policy sized for ``chain_batch``: 4 skills, a 4-frame window."""
+    from lerobot_policy_lisa import LISAConfig, LISAPolicy
+
+    cfg = LISAConfig(
+        device="cpu",
+        skill_source="annotations",
+        num_skills=4,
+        context_length=4,
+        fps=15.0,
+        skill_predictor_lr=1e-3,
+        instruction_view=instruction_view,
+    )
+    return LISAPolicy(features_config(cfg))
+
+
+def chain_accuracy(policy, g: torch.Generator, chains=None, n: int = 512) -> float:
+    """Fraction of ``n`` fresh ``chain_batch`` windows whose current skill ``choose_skills`` names."""
+    policy.eval()
+    batch, target = chain_batch(n, 4, g, chains)
+    states = torch.cat([batch["observation.state"], batch["observation.environment_state"]], -1)
+    chosen = policy.choose_skills(batch["task"], states, torch.ones(n, 4, dtype=torch.bool))
+    return float((chosen == target).float().mean())

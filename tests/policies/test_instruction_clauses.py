@@ -7,8 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 from lerobot_policy_lisa import LISAConfig, LISAPolicy
-from policy_toys import CHAINS, chain_batch, features_config
-from test_lisa_learning import _train
+from policy_toys import CHAINS, chain_accuracy, chain_batch, chain_policy, train_toy
 
 from kisa_lerobot.policy_common.text import get_instruction_embedder, split_clauses
 from kisa_lerobot.sim.playtable.chains import chain_instruction
@@ -41,27 +40,6 @@ def test_clause_embeddings_are_each_clauses_sentence_embedding():
     assert float(out[1, 1].abs().sum()) == 0.0
 
 
-def _clause_policy(view: str) -> LISAPolicy:
-    cfg = LISAConfig(
-        device="cpu",
-        skill_source="annotations",
-        num_skills=4,
-        context_length=4,
-        fps=15.0,
-        skill_predictor_lr=1e-3,
-        instruction_view=view,
-    )
-    return LISAPolicy(features_config(cfg))
-
-
-def _accuracy(policy: LISAPolicy, chains, g) -> float:
-    policy.eval()
-    batch, target = chain_batch(512, 4, g, chains)
-    states = torch.cat([batch["observation.state"], batch["observation.environment_state"]], -1)
-    chosen = policy.choose_skills(batch["task"], states, torch.ones(512, 4, dtype=torch.bool))
-    return float((chosen == target).float().mean())
-
-
 def test_clause_view_generalises_to_unseen_chains_better_than_tokens(tmp_path):
     """Same toy, same seeds, both views: each reaches the training chains; on chains never seen in
     training the token view is at or below chance (measured 0.05) while the clause view, whose clause
@@ -71,11 +49,11 @@ def test_clause_view_generalises_to_unseen_chains_better_than_tokens(tmp_path):
     for view in ("tokens", "clauses"):
         torch.manual_seed(0)
         g = torch.Generator().manual_seed(1)
-        policy = _clause_policy(view)
-        infos = _train(policy, lambda g=g: chain_batch(32, 4, g)[0], steps=60)
+        policy = chain_policy(view)
+        infos = train_toy(policy, lambda g=g: chain_batch(32, 4, g)[0], steps=60)
         assert infos[-1]["skill_ce"] < infos[0]["skill_ce"]
-        assert _accuracy(policy, CHAINS, g) >= 0.9, view
-        unseen[view] = _accuracy(policy, UNSEEN_CHAINS, g)
+        assert chain_accuracy(policy, g, CHAINS) >= 0.9, view
+        unseen[view] = chain_accuracy(policy, g, UNSEEN_CHAINS)
     assert unseen["clauses"] > unseen["tokens"] + 0.2, unseen
 
     policy.save_pretrained(tmp_path)  # the clause view survives save / reload

@@ -9,22 +9,14 @@ from __future__ import annotations
 
 import torch
 from lerobot_policy_lisa import LISAConfig, LISAPolicy
-from policy_toys import chain_batch, features_config, instruction_batch
-from tqdm import tqdm
-
-
-def _train(policy: LISAPolicy, make_batch, steps: int) -> list[dict]:
-    opt = torch.optim.Adam(policy.get_optim_params())
-    policy.train()
-    infos = []
-    for _ in tqdm(range(steps), desc="toy training", leave=False):
-        batch = make_batch()
-        loss, info = policy(batch)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        infos.append(info)
-    return infos
+from policy_toys import (
+    chain_accuracy,
+    chain_batch,
+    chain_policy,
+    features_config,
+    instruction_batch,
+    train_toy,
+)
 
 
 def test_vq_uses_several_codes_for_distinct_behaviours(tmp_path):
@@ -33,7 +25,7 @@ def test_vq_uses_several_codes_for_distinct_behaviours(tmp_path):
     # one frame of context: the behaviour must come from the code (an action history would reveal it)
     cfg = features_config(LISAConfig(device="cpu", context_length=1, horizon=1, skill_predictor_lr=1e-4))
     policy = LISAPolicy(cfg)
-    infos = _train(policy, lambda: instruction_batch(32, 1, g)[0], steps=120)
+    infos = train_toy(policy, lambda: instruction_batch(32, 1, g)[0], steps=120)
     assert infos[-1]["bc_loss"] < 0.5 * infos[0]["bc_loss"], (infos[0], infos[-1])
 
     policy.eval()
@@ -62,23 +54,8 @@ def test_vq_uses_several_codes_for_distinct_behaviours(tmp_path):
 def test_skill_predictor_learns_instruction_and_history_to_skill():
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(1)
-    cfg = features_config(
-        LISAConfig(
-            device="cpu",
-            skill_source="annotations",
-            num_skills=4,
-            context_length=4,
-            fps=15.0,
-            skill_predictor_lr=1e-3,
-        )
-    )
-    policy = LISAPolicy(cfg)
-    infos = _train(policy, lambda: chain_batch(32, 4, g)[0], steps=40)
+    policy = chain_policy()
+    infos = train_toy(policy, lambda: chain_batch(32, 4, g)[0], steps=40)
     assert infos[-1]["skill_ce"] < infos[0]["skill_ce"]
-
-    policy.eval()
-    batch, target = chain_batch(512, 4, g)
-    states = torch.cat([batch["observation.state"], batch["observation.environment_state"]], -1)
-    chosen = policy.choose_skills(batch["task"], states, torch.ones(512, 4, dtype=torch.bool))
-    accuracy = float((chosen == target).float().mean())
+    accuracy = chain_accuracy(policy, g)
     assert accuracy >= 0.9, accuracy
