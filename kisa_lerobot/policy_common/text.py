@@ -20,6 +20,7 @@ import threading
 from functools import lru_cache
 
 import torch
+from torch.nn.utils.rnn import pad_sequence
 
 from kisa_lerobot.encoders import make_text_encoder
 from kisa_lerobot.encoders.minilm import FEATURE_DIM, MiniLMEncoder
@@ -69,15 +70,7 @@ class InstructionEmbedder:
         texts = self._check(texts)
         split = [split_clauses(t, separator) for t in texts]
         flat = self.pooled([c for parts in split for c in parts])
-        length = max(len(parts) for parts in split)
-        out = torch.zeros(len(texts), length, self.dim)
-        mask = torch.zeros(len(texts), length, dtype=torch.bool)
-        pos = 0
-        for i, parts in enumerate(split):
-            out[i, : len(parts)] = flat[pos : pos + len(parts)]
-            mask[i, : len(parts)] = True
-            pos += len(parts)
-        return out.to(device), mask.to(device)
+        return _padded(list(flat.split([len(parts) for parts in split])), device)
 
     @staticmethod
     def _check(texts) -> list[str]:
@@ -116,14 +109,14 @@ class InstructionEmbedder:
                 lengths = tok["attention_mask"].sum(1).cpu()
                 for t, h, n in zip(missing, hidden, lengths, strict=True):
                     self._tokens[t] = h[: int(n)].clone()
-        seqs = [self._tokens[t] for t in texts]
-        length = max(s.shape[0] for s in seqs)
-        out = torch.zeros(len(seqs), length, self.dim)
-        mask = torch.zeros(len(seqs), length, dtype=torch.bool)
-        for i, s in enumerate(seqs):
-            out[i, : s.shape[0]] = s
-            mask[i, : s.shape[0]] = True
-        return out.to(device), mask.to(device)
+        return _padded([self._tokens[t] for t in texts], device)
+
+
+def _padded(seqs: list[torch.Tensor], device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Variable-length [L_i, D] sequences -> zero-padded [B, L, D] and a validity mask [B, L]."""
+    lengths = torch.tensor([s.shape[0] for s in seqs])
+    mask = torch.arange(int(lengths.max()))[None] < lengths[:, None]
+    return pad_sequence(seqs, batch_first=True).to(device), mask.to(device)
 
 
 @lru_cache(maxsize=1)
