@@ -108,6 +108,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_lr=1e-3,
         skill_predictor_lr=1e-3,
         train_streaming=True,
+        train_full_shuffle=True,
+        policy_dropout=0.0,
         policy_action_history=False,
         lisa_instruction_view="clauses",
         train_jobs=2,
@@ -141,6 +143,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_lr=1e-3,
         skill_predictor_lr=1e-3,
         train_streaming=True,
+        train_full_shuffle=True,
+        policy_dropout=0.0,
         policy_action_history=False,
         lisa_instruction_view="clauses",
         train_jobs=2,
@@ -174,6 +178,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_lr=1e-4,
         skill_predictor_lr=1e-5,
         train_streaming=False,
+        train_full_shuffle=False,
+        policy_dropout=None,
         policy_action_history=True,
         lisa_instruction_view="tokens",
         train_jobs=1,
@@ -244,6 +250,12 @@ class StudyConfig:
     'clauses' (one MiniLM embedding per clause; --policy.instruction_view). LCBC is unchanged."""
     train_streaming: bool | None = None
     """lerobot-train --dataset.streaming (small presets: ~10x cheaper data loading on CPU, local shuffle)."""
+    train_full_shuffle: bool | None = None
+    """With streaming: LeRobot's shuffle buffer holds the whole policy dataset, so batches are uniform
+    draws instead of the last few episodes read (kisa_lerobot.study.shuffle_buffer; CPU runs only)."""
+    policy_dropout: float | None = None
+    """Transformer dropout of LCBC and LISA (None: the policies' 0.1, paper). The small presets use 0:
+    LISA's low level handed the true skill, 200 demos x 2000 steps: 1.71 average length vs 0.71 at 0.1."""
     train_jobs: int | None = None
     train_num_workers: int | None = None
     eval_chains: int | None = None
@@ -553,6 +565,13 @@ def _needed_variants(methods: list[str]) -> set[str]:
     return {METHODS[m][2] for m in methods}
 
 
+def _total_frames(dataset_root: str | Path) -> int:
+    """Frames of a LeRobot dataset, from its meta/info.json."""
+    return int(
+        json.loads((Path(dataset_root) / "meta" / "info.json").read_text(encoding="utf-8"))["total_frames"]
+    )
+
+
 def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, dict[int, Path]]:
     """d. Every (method, seed) with lerobot-train; finished runs are skipped."""
     from kisa_lerobot.study.policy_training import METHODS, PolicyRun, train_runs, train_runs_warm
@@ -578,8 +597,10 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 streaming=r.train_streaming,
                 action_history=r.policy_action_history,
                 instruction_view=r.lisa_instruction_view,
+                dropout=r.policy_dropout,
+                shuffle_buffer=_total_frames(variant["root"]) if r.train_full_shuffle else None,
             )
-            conf = {"command": run.command()[1:]}
+            conf = {"command": run.command()[1:], "shuffle_buffer": run.shuffle_buffer}
             stage = Stage(f"policies/{m}/seed{seed}", d, conf)
             out[m][seed] = run.pretrained_dir
             if stage.is_done():

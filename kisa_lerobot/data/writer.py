@@ -241,11 +241,16 @@ def write_annotated_dataset(
     repo_id: str | None = None,
     provenance: dict | None = None,
     overwrite: bool = False,
+    language_rows: bool = True,
 ) -> Path:
     """Write ``source`` + annotations as a new dataset at ``output_dir`` and return its path.
 
     Every episode of the source needs an annotation of the right length. ``overwrite=True`` replaces
     an existing ``output_dir`` (the new copy is complete before the old one is removed).
+    ``language_rows=False`` writes the per-frame columns only (a source's ``language_persistent``
+    is dropped too): a training copy for policies that read ``skill_index``, since LeRobot reads the
+    per-frame list of rows with every sample (streamed: 0.90 vs 0.49 ms per frame with / without it,
+    measured on the policy study's data).
     """
     from lerobot.datasets.dataset_tools import modify_features, recompute_stats
     from lerobot.datasets.language import LANGUAGE_PERSISTENT, language_feature_info
@@ -259,10 +264,11 @@ def write_annotated_dataset(
     if repo_id is None:
         repo_id = f"{source.repo_id}_annotated"
     features: dict[str, tuple] = {name: (columns[name], dict(ANNOTATION_FEATURES[name])) for name in columns}
-    features[LANGUAGE_PERSISTENT] = (
-        lambda row, ep_idx, frame_idx: rows[int(ep_idx)],
-        language_feature_info()[LANGUAGE_PERSISTENT],
-    )
+    if language_rows:
+        features[LANGUAGE_PERSISTENT] = (
+            lambda row, ep_idx, frame_idx: rows[int(ep_idx)],
+            language_feature_info()[LANGUAGE_PERSISTENT],
+        )
     # re-annotating an annotated dataset: replace our columns (and the persistent rows, merged above)
     remove = [k for k in (*columns, LANGUAGE_PERSISTENT) if k in source.meta.features]
 

@@ -7,6 +7,10 @@ CPU training decode-bound. The cameras are needed only to *annotate*, so annotat
 video dataset and their annotations are written onto the state-only copy (same episodes, same
 frames).
 
+Why no ``language_persistent`` rows: the policies read the ``skill_index`` column, while LeRobot
+decodes the per-frame list of language rows with every sample, which nearly doubles the cost of
+reading a frame (0.90 vs 0.49 ms streamed, measured on the quick preset's data).
+
 Variants (all the same frames and actions; only the skill columns differ):
 - ``ground_truth``: the demos' oracle columns (the upper bound, LISA+GT); also what LCBC and
   LISA (vq) train on, since they ignore the columns.
@@ -31,22 +35,23 @@ def camera_features(meta) -> list[str]:
 
 
 def state_only_copy(source_root: str | Path, output_dir: str | Path, repo_id: str) -> Path:
-    """A copy of the dataset at ``source_root`` without its camera features (atomic: written
-    beside, then renamed). Our own meta files (skill library, episode summaries) are copied too,
+    """A copy of the dataset at ``source_root`` without its camera features and language rows
+    (atomic: written beside, then renamed). Our own meta files (skill library, episode summaries) are copied too,
     since LeRobot's dataset_tools do not carry custom meta files."""
     from lerobot.datasets.dataset_tools import modify_features
+    from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
     from kisa_lerobot.data import open_dataset
 
     source_root, output_dir = Path(source_root), Path(output_dir)
     source = open_dataset(None, root=source_root)
-    cameras = camera_features(source.meta)
+    dropped = camera_features(source.meta) + [k for k in (LANGUAGE_PERSISTENT,) if k in source.meta.features]
     output_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{output_dir.name}.tmp-", dir=output_dir.parent))
     try:
         staged = tmp / "dataset"
-        if cameras:
-            modify_features(source, remove_features=cameras, output_dir=staged, repo_id=repo_id)
+        if dropped:
+            modify_features(source, remove_features=dropped, output_dir=staged, repo_id=repo_id)
         else:
             shutil.copytree(source_root, staged)
         for name in COPIED_META_FILES:
@@ -83,6 +88,7 @@ def write_variant(
         repo_id=repo_id,
         provenance=default_provenance(annotator=annotator, parameters=parameters or {}),
         overwrite=True,
+        language_rows=False,
     )
     episodes_meta = state_root / COPIED_META_FILES[1]
     if episodes_meta.is_file():

@@ -66,6 +66,12 @@ class PolicyRun:
     """Read the dataset through LeRobot's StreamingLeRobotDataset (needs num_workers >= 1): sequential
     parquet reads plus a 1000-frame shuffle buffer, ~10x cheaper per sample on CPU than map-style
     random access with a history window; the shuffle is only local, so use it for small datasets."""
+    shuffle_buffer: int | None = None
+    """Frames in the streaming shuffle buffer (None: LeRobot's 1000; the dataset's frame count = a full
+    shuffle every pass, see ``kisa_lerobot.study.shuffle_buffer``). lerobot-train has no flag for it, so
+    only ``train_runs_warm`` (whose forked children set it before calling LeRobot) can honour it."""
+    dropout: float | None = None
+    """Transformer dropout of the policy (None: the policy's default, 0.1 as in the paper)."""
     extra_args: list[str] = field(default_factory=list)
 
     @property
@@ -92,8 +98,15 @@ class PolicyRun:
             tuned.append(f"--policy.instruction_view={self.instruction_view}")
         if self.action_history is not None:
             tuned.append(f"--policy.action_history={str(self.action_history).lower()}")
+        if self.dropout is not None:
+            tuned.append(f"--policy.dropout={self.dropout}")
         if self.streaming:
             tuned.append("--dataset.streaming=true")
+        if self.shuffle_buffer is not None and not self.streaming:
+            raise ValueError(
+                "shuffle_buffer applies to LeRobot's streaming dataset only: set streaming=True or leave it None "
+                "(the map-style dataset already samples uniformly)."
+            )
         if self.num_workers > 0 and self.device == "cpu":
             # LeRobot's default "spawn" re-imports torch + LeRobot in every loader worker (tens of
             # seconds here); the CPU-only parent holds no CUDA state, so fork is safe and instant.
@@ -202,7 +215,12 @@ def train_runs_warm(
     spec = {
         "jobs": jobs,
         "runs": [
-            {"argv": run.command()[1:], "log": str(run.log_path), "cwd": str(run.output_dir.parent)}
+            {
+                "argv": run.command()[1:],
+                "log": str(run.log_path),
+                "cwd": str(run.output_dir.parent),
+                "shuffle_buffer": run.shuffle_buffer,
+            }
             for run in runs
         ],
     }
@@ -253,6 +271,12 @@ def train_runs(
     """Run every ``lerobot-train`` in ``runs`` (``jobs`` at a time); ``on_done(run, seconds)`` is
     called as each one finishes successfully. Raises ``PolicyTrainingError`` on the first failure
     (after the runs already going have finished)."""
+    custom = [f"{r.method}/seed{r.seed}" for r in runs if r.shuffle_buffer is not None]
+    if custom:
+        raise ValueError(
+            f"Runs {custom} set shuffle_buffer, which a plain lerobot-train process cannot take (no such flag): "
+            "train them with train_runs_warm (CPU), or use the map-style dataset (streaming=False)."
+        )
     queue = list(runs)[::-1]
     active: list[tuple[PolicyRun, subprocess.Popen, float]] = []
     failures: list[str] = []

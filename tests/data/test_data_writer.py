@@ -96,6 +96,21 @@ def test_active_at_gives_the_subtask_around_boundaries(synthetic, tmp_path):
                 assert row["content"] == (None if skill == -1 else library.texts[skill]), (e, f)
 
 
+def test_training_copy_without_language_rows(synthetic, annotated_root, tmp_path):
+    """language_rows=False: the per-frame columns only; re-annotating an annotated dataset that way
+    also drops its language rows. (Without the rows two adjacent segments of one skill read back as
+    one, so the round trip is checked on annotations without such pairs.)"""
+    dataset, anns, library, _ = synthetic
+    for source in (dataset, open_dataset(root=annotated_root)):
+        root = write_annotated_dataset(
+            source, anns, library, tmp_path / "lean", language_rows=False, overwrite=True
+        )
+        ds = open_dataset(root=root)
+        assert "language_persistent" not in ds.meta.features and "language_persistent" not in ds[0]
+        back = read_annotations(ds)
+        assert all(back[e] == anns[e] for e in anns)
+
+
 def test_skills_json_holds_library_and_provenance(annotated_root, synthetic):
     library = synthetic[2]
     doc = json.loads((annotated_root / SKILLS_META_FILE).read_text())

@@ -47,6 +47,17 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
         )
         assert train_cfg["dataset"]["root"] == str(root / "policy_data" / variant / "data")
         assert train_cfg["policy"]["skill_source"] == source
+    # the small presets: LeRobot's streaming shuffle buffer holds the whole policy dataset; dropout 0
+    frames = json.loads((root / "policy_data/ground_truth/data/meta/info.json").read_text())["total_frames"]
+    assert (
+        f"streaming shuffle buffer of {frames} frames" in (root / "policies/lcbc/seed0/train.log").read_text()
+    )
+    assert train_cfg["policy"]["dropout"] == 0.0
+    for variant in ("ground_truth", "kisa", "weak"):  # training copies: skill columns, no language rows
+        features = json.loads((root / "policy_data" / variant / "data/meta/info.json").read_text())[
+            "features"
+        ]
+        assert "skill_index" in features and "language_persistent" not in features, variant
     skills = json.loads((root / "policy_data/kisa/data/meta/skills.json").read_text())
     assert "kisa" in json.dumps(skills)  # provenance of the KISA-annotated copy
 

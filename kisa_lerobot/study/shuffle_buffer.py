@@ -1,0 +1,37 @@
+"""A larger shuffle buffer for LeRobot's streaming dataset, for the study's CPU training runs.
+
+Why: ``StreamingLeRobotDataset`` reads a one-shard dataset in file order and yields a random frame
+of a 1000-frame buffer; ``lerobot-train`` builds it without a ``buffer_size`` and has no flag for
+one. With ~230-frame episodes a batch then comes from the last four or five episodes read, and a
+run shorter than an epoch ends fitted to the end of the file. Measured on 200 ground-truth
+annotated policy demos (LISA's low level handed the true skill, 2000 steps x 64, dropout 0, 24
+5-chains): batches in LeRobot's streaming order 1.00 average length, uniformly drawn 1.71 and
+2.83 (two seeds). A buffer holding every frame makes each pass a full random permutation, at the
+same per-frame read cost; the first batch waits for one full read of the dataset.
+
+Applied in the warm training server's forked children only (``kisa_lerobot.study.warm_train``),
+just before they call LeRobot's ``lerobot_train.main()``; the process then exits.
+"""
+
+from __future__ import annotations
+
+import functools
+
+LEROBOT_DEFAULT_BUFFER = 1000
+
+
+def use_streaming_shuffle_buffer(frames: int) -> None:
+    """Every ``StreamingLeRobotDataset`` built afterwards in this process shuffles through a buffer of
+    ``frames`` frames unless its caller passes ``buffer_size`` (``lerobot-train`` does not)."""
+    if int(frames) < 1:
+        raise ValueError(f"The streaming shuffle buffer must hold at least 1 frame, got {frames}.")
+    from lerobot.datasets import streaming_dataset
+
+    cls = streaming_dataset.StreamingLeRobotDataset
+    original = getattr(cls.__init__, "__wrapped__", cls.__init__)
+
+    @functools.wraps(original)
+    def __init__(self, *args, buffer_size: int = int(frames), **kwargs):
+        original(self, *args, buffer_size=buffer_size, **kwargs)
+
+    cls.__init__ = __init__
