@@ -21,8 +21,15 @@ outputs and a ``.done`` marker last; a rerun skips finished stages and refuses t
 Policy training on CPU (small presets). Measured on the quick preset's data: LeRobot's map-style
 dataset costs ~4-8 ms per sample for a 10-frame history window (``datasets`` copies the feature
 schema on every column access), the model update ~10x less; ``--dataset.streaming=true`` (one
-fork-started loader worker) reads parquet sequentially into a 1000-frame shuffle buffer at ~0.3-1
-ms per sample, so the small presets stream (local shuffle only; the full preset stays map-style).
+fork-started loader worker) reads parquet sequentially at ~0.5 ms per frame (the policy copies carry
+no language rows, which doubled that), so the small presets stream and the full preset stays
+map-style. LeRobot's streaming shuffle buffer holds 1000 frames, i.e. each batch came from the last
+4-5 episodes read, and lerobot-train has no flag for it: the small presets make it hold the whole
+policy dataset (``--train_full_shuffle``, ``kisa_lerobot.study.shuffle_buffer``), and train at dropout
+0 (``--policy_dropout``). Measured on 200 GT-annotated demos, LISA's low level handed the true skill
+(2000 x 64, 24 chains): LeRobot's streaming order 1.00 average length, uniform batches 1.71 / 2.83
+(two seeds); dropout 0.1 instead of 0 with uniform batches 0.71; the earlier recipe setting
+(streaming order, dropout 0.1) 0.29.
 All runs of a stage go through one warm server (``kisa_lerobot.study.warm_train``) that imports
 LeRobot and MiniLM once and forks a child per run calling LeRobot's own ``lerobot_train.main()``
 with the recorded argv, instead of paying 20-30 s of start-up per run. The small presets use a
@@ -110,6 +117,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         train_streaming=True,
         train_full_shuffle=True,
         policy_dropout=0.0,
+        policy_lr_schedule="cosine",
         policy_action_history=False,
         lisa_instruction_view="clauses",
         train_jobs=2,
@@ -138,13 +146,14 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_camera_key="observation.images.static",
         weak_ft_steps=300,
         policy_seeds=3,
-        policy_steps=360,
+        policy_steps=600,
         policy_batch_size=64,
-        policy_lr=1e-3,
+        policy_lr=3e-3,
         skill_predictor_lr=1e-3,
         train_streaming=True,
         train_full_shuffle=True,
         policy_dropout=0.0,
+        policy_lr_schedule="cosine",
         policy_action_history=False,
         lisa_instruction_view="clauses",
         train_jobs=2,
@@ -180,6 +189,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         train_streaming=False,
         train_full_shuffle=False,
         policy_dropout=None,
+        policy_lr_schedule="constant",
         policy_action_history=True,
         lisa_instruction_view="tokens",
         train_jobs=1,
@@ -238,10 +248,14 @@ class StudyConfig:
     policy_steps: int | None = None
     policy_batch_size: int | None = None
     policy_lr: float | None = None
-    """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 1e-3 to learn in few steps)."""
+    """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 3e-3, decayed, to learn in few steps)."""
     skill_predictor_lr: float | None = None
     """LISA's skill-predictor lr (paper 1e-5, i.e. 10x below the policy's; the small presets use 1e-3,
     since at 1e-5 the high level barely moves in a few hundred steps)."""
+    policy_lr_schedule: str | None = None
+    """'constant' (paper) or 'cosine' (decay over the run to 0; --policy.lr_schedule). The small presets
+    decay: on the quick data, LISA's low level handed the true skill, 1000 x 64 steps: constant 1e-3
+    0.71 average length, constant 3e-3 1.71, cosine from 3e-3 2.38 (24 chains)."""
     policy_action_history: bool | None = None
     """Past actions as decision-transformer tokens (paper: True). The small presets use False: with
     40 demos the model copies its previous action (teacher-forced action MSE 0.03 vs 0.15 free-running)."""
@@ -598,6 +612,7 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 action_history=r.policy_action_history,
                 instruction_view=r.lisa_instruction_view,
                 dropout=r.policy_dropout,
+                lr_schedule=r.policy_lr_schedule,
                 shuffle_buffer=_total_frames(variant["root"]) if r.train_full_shuffle else None,
             )
             conf = {"command": run.command()[1:], "shuffle_buffer": run.shuffle_buffer}

@@ -64,14 +64,16 @@ class PolicyRun:
     default, tokens as in the paper); LCBC always reads the pooled sentence embedding."""
     streaming: bool = False
     """Read the dataset through LeRobot's StreamingLeRobotDataset (needs num_workers >= 1): sequential
-    parquet reads plus a 1000-frame shuffle buffer, ~10x cheaper per sample on CPU than map-style
-    random access with a history window; the shuffle is only local, so use it for small datasets."""
+    parquet reads plus a shuffle buffer, ~10x cheaper per sample on CPU than map-style random access
+    with a history window; LeRobot's buffer holds 1000 frames (a local shuffle), see shuffle_buffer."""
     shuffle_buffer: int | None = None
     """Frames in the streaming shuffle buffer (None: LeRobot's 1000; the dataset's frame count = a full
     shuffle every pass, see ``kisa_lerobot.study.shuffle_buffer``). lerobot-train has no flag for it, so
     only ``train_runs_warm`` (whose forked children set it before calling LeRobot) can honour it."""
     dropout: float | None = None
     """Transformer dropout of the policy (None: the policy's default, 0.1 as in the paper)."""
+    lr_schedule: str | None = None
+    """'constant' or 'cosine' (decay over --steps; None: the policy's default, constant as in the paper)."""
     extra_args: list[str] = field(default_factory=list)
 
     @property
@@ -100,6 +102,8 @@ class PolicyRun:
             tuned.append(f"--policy.action_history={str(self.action_history).lower()}")
         if self.dropout is not None:
             tuned.append(f"--policy.dropout={self.dropout}")
+        if self.lr_schedule is not None:
+            tuned.append(f"--policy.lr_schedule={self.lr_schedule}")
         if self.streaming:
             tuned.append("--dataset.streaming=true")
         if self.shuffle_buffer is not None and not self.streaming:

@@ -33,6 +33,11 @@ class LCBCConfig(HistoryWindowConfig, PreTrainedConfig):
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
+    lr_schedule: str = "constant"
+    """'constant' (paper) or 'cosine': decay over the run's --steps to lr_final_ratio x the lr
+    (kisa_lerobot.policy_common.config)."""
+    lr_warmup_steps: int = 0
+    lr_final_ratio: float = 0.0
 
     normalization_min_std: float = 0.01
     """Floor under the dataset stds used to normalise states and actions (0 = LeRobot's plain std):
