@@ -37,19 +37,19 @@ state-only history (``--policy.action_history=false``): with 40 demos a decision
 sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
 0.15, mean action 0.23; state-only 0.10 both ways).
 
-Runtime. ``--preset quick`` measured 12 min 51 s here (2 cores, nothing else running): demos 135 s
-(60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 46 s, annotation 34 s, 15
-lerobot-train runs of 360 x 64 samples 425 s (2 at a time), 15 evaluations of 12 chains 123 s. Every
-run writes its figures to ``wall_times.json``. (At 450 steps and 16 chains the same preset took
-13 min 29 s in an earlier session and 16 min 22 s on this machine later, hence the cut.) The small
-presets use Playtable's 8 articulated tasks (``--task_set``): with tens of demos over all 34 tasks
-no method completed a subtask. What limits them (measured): the low level — handed the true current
-skill, LISA+GT's completed under half of the first subtasks (100 demos, 3000 steps); the high level
-— its first skill of an unseen chain (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100
-chains reading tokens, 0.54 reading clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why
-the small presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the
-quick size). At the quick size only LISA+GT completes any subtask; 5x larger (README) the ordering
-LCBC < LISA < LISA+KISA < LISA+GT appears on the mean, at average lengths 0.03-0.15.
+Runtime. ``--preset quick`` measured 14 min 7 s here (2 cores, nothing else running): demos 144 s
+(60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 45 s, annotation 26 s, 15
+lerobot-train runs of 600 x 64 samples 496 s (2 at a time; each waits ~15 s per pass for the
+whole-dataset shuffle buffer to fill), 15 evaluations of 12 chains 136 s. Every run writes its
+figures to ``wall_times.json``. The small presets use Playtable's 8 articulated tasks
+(``--task_set``): with tens of demos over all 34 tasks no method completed a subtask. What limits
+them (measured): the low level's training budget — handed the true current skill, LISA's low level
+trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400 / 700 / 1000 steps
+(cosine from 3e-3), and 600 steps is what fits 15 runs in the budget; the high level — its first
+skill of an unseen chain (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading
+tokens, 0.54 reading clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small
+presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the quick size).
+At the quick size LISA+GT completes a first subtask in 28 % of the chains, LISA+KISA in none (README).
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);

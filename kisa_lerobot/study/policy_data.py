@@ -36,8 +36,8 @@ def camera_features(meta) -> list[str]:
 
 def state_only_copy(source_root: str | Path, output_dir: str | Path, repo_id: str) -> Path:
     """A copy of the dataset at ``source_root`` without its camera features and language rows
-    (atomic: written beside, then renamed). Our own meta files (skill library, episode summaries) are copied too,
-    since LeRobot's dataset_tools do not carry custom meta files."""
+    (atomic: written beside, then renamed). Our own meta files (skill library, episode summaries)
+    are copied too, since LeRobot's dataset_tools do not carry custom meta files."""
     from lerobot.datasets.dataset_tools import modify_features
     from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
@@ -45,7 +45,9 @@ def state_only_copy(source_root: str | Path, output_dir: str | Path, repo_id: st
 
     source_root, output_dir = Path(source_root), Path(output_dir)
     source = open_dataset(None, root=source_root)
-    dropped = camera_features(source.meta) + [k for k in (LANGUAGE_PERSISTENT,) if k in source.meta.features]
+    dropped = camera_features(source.meta)
+    if LANGUAGE_PERSISTENT in source.meta.features:
+        dropped.append(LANGUAGE_PERSISTENT)
     output_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{output_dir.name}.tmp-", dir=output_dir.parent))
     try:

@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import functools
 
-LEROBOT_DEFAULT_BUFFER = 1000
-
 
 def use_streaming_shuffle_buffer(frames: int) -> None:
     """Every ``StreamingLeRobotDataset`` built afterwards in this process shuffles through a buffer of
