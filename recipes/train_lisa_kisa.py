@@ -49,7 +49,9 @@ trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400 / 7
 skill of an unseen chain (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading
 tokens, 0.54 reading clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small
 presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the quick size).
-At the quick size LISA+GT completes a first subtask in 28 % of the chains, LISA+KISA in none (README).
+At the quick size LISA+GT completes a first subtask in 28 % of the chains, LISA+KISA in none; 5x
+larger (200 policy demos x 2000 steps, README) the average lengths are LCBC 0.18, LISA 0.07,
+LISA+weak 0.18, LISA+KISA 0.25, LISA+GT 0.96.
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
