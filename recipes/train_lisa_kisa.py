@@ -581,15 +581,10 @@ def _needed_variants(methods: list[str]) -> set[str]:
     return {METHODS[m][2] for m in methods}
 
 
-def _total_frames(dataset_root: str | Path) -> int:
-    """Frames of a LeRobot dataset, from its meta/info.json."""
-    return int(
-        json.loads((Path(dataset_root) / "meta" / "info.json").read_text(encoding="utf-8"))["total_frames"]
-    )
-
-
 def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, dict[int, Path]]:
     """d. Every (method, seed) with lerobot-train; finished runs are skipped."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
     from kisa_lerobot.study.policy_training import METHODS, PolicyRun, train_runs, train_runs_warm
 
     runs, stages, out = [], {}, {m: {} for m in r.methods}
@@ -615,7 +610,11 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 instruction_view=r.lisa_instruction_view,
                 dropout=r.policy_dropout,
                 lr_schedule=r.policy_lr_schedule,
-                shuffle_buffer=_total_frames(variant["root"]) if r.train_full_shuffle else None,
+                shuffle_buffer=(
+                    LeRobotDatasetMetadata(variant["repo_id"], root=variant["root"]).total_frames
+                    if r.train_full_shuffle
+                    else None
+                ),
             )
             conf = {"command": run.command()[1:], "shuffle_buffer": run.shuffle_buffer}
             stage = Stage(f"policies/{m}/seed{seed}", d, conf)
