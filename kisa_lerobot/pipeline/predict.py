@@ -88,11 +88,20 @@ def segment_from_similarity(sim: np.ndarray, peak: PeakConfig) -> Segmentation:
     )
 
 
+PEAK_CRITERIA = {
+    "f1": "max mean f1_100 on validation, then min number_error",
+    "f1_top1": "max mean of (f1_100, top1) on validation, then min number_error",
+}
+
+
 @dataclass
 class PeakSearchConfig:
     """Grid of peak-picking parameters tried on the validation split (distances in sampled frames,
-    prominences in cosine units, Gaussian smoothing sigma in sampled frames)."""
+    prominences in cosine units, Gaussian smoothing sigma in sampled frames). ``criterion``: ``f1``
+    ranks by F1@100 alone; ``f1_top1`` by the mean of F1@100 and per-frame top-1, for labels a policy
+    reads frame by frame (F1 alone favours many short segments whose skills are picked from few frames)."""
 
+    criterion: str = "f1"
     distances: list[int] = field(default_factory=lambda: [2, 3, 4, 6, 8])
     prominences: list[float] = field(default_factory=lambda: [0.005, 0.01, 0.02, 0.05, 0.1, 0.2])
     smoothings: list[float] = field(default_factory=lambda: [0.0, 1.0])
@@ -101,11 +110,15 @@ class PeakSearchConfig:
 def select_peak_config(
     sims: list[np.ndarray], episodes, search: PeakSearchConfig, base: PeakConfig | None = None
 ) -> tuple[PeakConfig, dict]:
-    """The grid point with the best mean F1 (100-frame protocol) on the given VALIDATION episodes;
-    ties go to the lower number error, then to the earlier grid point. Returns the config and a
+    """The grid point with the best mean F1 (100-frame protocol), or with ``search.criterion =
+    "f1_top1"`` the best mean of F1 and top-1, on the given VALIDATION episodes; ties go to the lower
+    number error, then to the earlier grid point. Returns the config and a
     summary (best score, grid size, number of episodes)."""
     if not episodes:
         raise ValueError("Peak parameters are chosen on validation episodes; none were given.")
+    if search.criterion not in PEAK_CRITERIA:
+        raise ValueError(f"peak_search.criterion={search.criterion!r} is not one of {sorted(PEAK_CRITERIA)}.")
+    with_skills = search.criterion == "f1_top1"
     base = base or PeakConfig()
     best, best_key, tried = None, None, 0
     for d, p, s in itertools.product(search.distances, search.prominences, search.smoothings):
@@ -113,15 +126,20 @@ def select_peak_config(
         rows = []
         for sim, ep in zip(sims, episodes, strict=True):
             pred = to_native(segment_from_similarity(sim, cfg), ep.indices, ep.length)
-            rows.append(prediction_metrics(pred, ep.truth, with_skills=False))
+            rows.append(prediction_metrics(pred, ep.truth, with_skills=with_skills))
         stats = aggregate(rows)
-        key = (stats["f1_100"]["mean"], -stats["number_error"]["mean"])
+        score = stats["f1_100"]["mean"]
+        if with_skills:
+            score = 0.5 * (score + stats["top1"]["mean"])
+        key = (score, -stats["number_error"]["mean"])
         tried += 1
         if best_key is None or key > best_key:
-            best, best_key = cfg, key
+            best, best_key, best_stats = cfg, key, stats
     summary = {
-        "criterion": "max mean f1_100 on validation, then min number_error",
-        "val_f1_100": best_key[0],
+        "criterion": PEAK_CRITERIA[search.criterion],
+        "val_score": best_key[0],
+        "val_f1_100": best_stats["f1_100"]["mean"],
+        **({"val_top1": best_stats["top1"]["mean"]} if with_skills else {}),
         "val_number_error": -best_key[1],
         "grid_points": tried,
         "val_episodes": len(episodes),

@@ -28,6 +28,7 @@ from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.model.batch import EpisodeBatch
 from kisa_lerobot.model.inference import PeakConfig
 from kisa_lerobot.model.losses import LossConfig, kisa_loss
+from kisa_lerobot.model.lr_schedule import LR_SCHEDULES, lr_factor
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 from kisa_lerobot.pipeline.checkpoint import (
     CONFIG_FILE,
@@ -66,6 +67,8 @@ class LoopConfig:
     steps: int = 2000
     batch_size: int = 32
     lr: float = 1e-4
+    # "constant" (paper) or "cosine": decay to 0 over ``steps`` (short CPU runs: see README)
+    lr_schedule: str = "constant"
     weight_decay: float = 2e-5
     seed: int = 0
     val_every: int = 200
@@ -134,6 +137,8 @@ def train_kisa(
     ``val_eps``). ``resume=True`` continues from the checkpoint in ``output_dir``."""
     if not train_eps:
         raise ValueError("No training episodes: every episode was unlabelled or too short.")
+    if loop.lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"--loop.lr_schedule={loop.lr_schedule!r} is not one of {LR_SCHEDULES}.")
     if not val_eps:
         raise ValueError(
             "No validation episodes: peak parameters are chosen on a held-out split; give val_root or a "
@@ -191,6 +196,8 @@ def train_kisa(
     bar = tqdm(total=loop.steps, initial=step, desc="kisa-train", unit="step", disable=not loop.progress)
     last_loss = math.nan
     while step < loop.steps:
+        for group in opt.param_groups:
+            group["lr"] = loop.lr * lr_factor(loop.lr_schedule, step, loop.steps)
         picks = torch.randperm(len(train_eps), generator=gen)[: loop.batch_size].tolist()
         out = kisa_loss(module, _batch(train_eps, picks, device), text.to(device), template.loss, gen)
         opt.zero_grad(set_to_none=True)

@@ -13,7 +13,6 @@ warm-up. Why offer it: on short CPU runs the decay is what turns a noisy fit int
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from lerobot.optim import AdamConfig
@@ -21,9 +20,8 @@ from lerobot.optim.schedulers import LRSchedulerConfig
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
+from kisa_lerobot.model.lr_schedule import LR_SCHEDULES, lr_factor
 from kisa_lerobot.policy_common.features import action_dim, state_keys
-
-LR_SCHEDULES = ("constant", "cosine")
 
 
 @LRSchedulerConfig.register_subclass("cosine_over_run")
@@ -37,15 +35,10 @@ class CosineOverRunSchedulerConfig(LRSchedulerConfig):
 
     def build(self, optimizer: Optimizer, num_training_steps: int) -> LambdaLR:
         warmup = int(self.num_warmup_steps or 0)
-        span = max(1, int(num_training_steps) - warmup)
-
-        def factor(step: int) -> float:
-            if step < warmup:
-                return (step + 1) / (warmup + 1)
-            done = min(1.0, (step - warmup) / span)
-            return self.final_ratio + (1.0 - self.final_ratio) * 0.5 * (1.0 + math.cos(math.pi * done))
-
-        return LambdaLR(optimizer, factor)
+        return LambdaLR(
+            optimizer,
+            lambda step: lr_factor("cosine", step, int(num_training_steps), warmup, self.final_ratio),
+        )
 
 
 class HistoryWindowConfig:

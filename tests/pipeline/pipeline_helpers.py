@@ -4,11 +4,18 @@ so ``from conftest import ...`` would pick whichever folder's conftest was impor
 from __future__ import annotations
 
 
-def small_train_config(labelled_root, output_dir, cache_dir, steps=30, **kw):
+def small_train_config(labelled_root, output_dir, cache_dir, steps=30, lr_schedule="constant", **kw):
     from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
     loop = LoopConfig(
-        steps=steps, batch_size=4, lr=3e-3, seed=0, val_every=10, save_every=1000, progress=False
+        steps=steps,
+        batch_size=4,
+        lr=3e-3,
+        lr_schedule=lr_schedule,
+        seed=0,
+        val_every=10,
+        save_every=1000,
+        progress=False,
     )
     base = dict(
         dataset_root=str(labelled_root),

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 
+import pytest
 import torch
 from pipeline_helpers import small_train_config
 
@@ -64,3 +66,28 @@ def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(labell
         torch.testing.assert_close(resumed.module.state_dict()[k], v, rtol=1e-5, atol=1e-6)
     assert [h["step"] for h in resumed.history] == [6, 10, 12]  # the 6-step run logged its end
     assert load_checkpoint(tmp_path / "b_at_6").step == 6
+
+
+def test_cosine_lr_decays_over_the_run_and_a_resumed_run_continues_the_curve(
+    labelled, vision, text, tmp_path
+):
+    from kisa_lerobot.model.lr_schedule import lr_factor
+
+    def config(steps, out="c", **kw):
+        return small_train_config(
+            labelled[3], tmp_path / out, tmp_path / "cache", steps=steps, lr_schedule="cosine", **kw
+        )
+
+    def last_lr():
+        return load_checkpoint(tmp_path / "c", with_optimizer=True).optimizer_state["param_groups"][0]["lr"]
+
+    run_training(config(6), vision, text)
+    assert last_lr() == pytest.approx(3e-3 * lr_factor("cosine", 5, 6))  # the last of 6 decayed steps
+    run_training(config(12, resume=True), vision, text)
+    assert last_lr() == pytest.approx(3e-3 * lr_factor("cosine", 11, 12))
+    assert last_lr() < 3e-3 * 0.02
+    assert lr_factor("cosine", 0, 12) == 1.0 and lr_factor("cosine", 6, 12) == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="lr_schedule='linear'"):
+        run_training(
+            replace(config(2, "d"), loop=replace(config(2).loop, lr_schedule="linear")), vision, text
+        )
