@@ -103,6 +103,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         demo_workers=1,
         kisa_steps=8,
         kisa_lr=3e-3,
+        kisa_lr_schedule="cosine",
+        kisa_peak_criterion="f1_top1",
         kisa_batch_size=4,
         kisa_width=32,
         kisa_layers=1,
@@ -139,6 +141,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         demo_workers=2,
         kisa_steps=150,
         kisa_lr=1e-3,
+        kisa_lr_schedule="cosine",
+        kisa_peak_criterion="f1_top1",
         kisa_batch_size=8,
         kisa_width=128,
         kisa_layers=2,
@@ -148,7 +152,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_camera_key="observation.images.static",
         weak_ft_steps=300,
         policy_seeds=3,
-        policy_steps=600,
+        policy_steps=1000,
         policy_batch_size=64,
         policy_lr=3e-3,
         skill_predictor_lr=1e-3,
@@ -175,6 +179,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         demo_workers=2,
         kisa_steps=2000,
         kisa_lr=1e-4,
+        kisa_lr_schedule="constant",
+        kisa_peak_criterion="f1",
         kisa_batch_size=32,
         kisa_width=256,
         kisa_layers=2,
@@ -235,6 +241,13 @@ class StudyConfig:
     kisa_steps: int | None = None
     kisa_lr: float | None = None
     """AdamW lr of KISA (paper 1e-4; the small presets use more to converge in few steps)."""
+    kisa_lr_schedule: str | None = None
+    """KISA's --loop.lr_schedule: 'constant' (paper) or 'cosine' (decay to 0 over kisa_steps; the
+    small presets)."""
+    kisa_peak_criterion: str | None = None
+    """How KISA's peak parameters are chosen on the labelled validation demos (--peak_search.criterion):
+    'f1' (keyframe F1@100) or 'f1_top1' (mean of F1@100 and per-frame top-1; the small presets, since
+    the policies read the per-frame skill: quick-size KISA's top-1 on the policy demos 0.40 vs 0.53)."""
     kisa_batch_size: int | None = None
     kisa_width: int | None = None
     kisa_layers: int | None = None
@@ -375,6 +388,7 @@ def stage_chains(r: Resolved, root: Path) -> Path:
 
 
 def _train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
+    from kisa_lerobot.pipeline.predict import PeakSearchConfig
     from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
     steps = r.kisa_steps
@@ -389,10 +403,12 @@ def _train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
         num_layers=r.kisa_layers,
         num_heads=r.kisa_heads,
         width=r.kisa_width,
+        peak_search=PeakSearchConfig(criterion=r.kisa_peak_criterion),
         loop=LoopConfig(
             steps=steps,
             batch_size=r.kisa_batch_size,
             lr=r.kisa_lr,
+            lr_schedule=r.kisa_lr_schedule,
             seed=r.seed,
             val_every=max(1, steps // 4),
             save_every=max(1, steps // 2),

@@ -9,6 +9,12 @@ annotated policy demos (LISA's low level handed the true skill, 2000 steps x 64,
 2.83 (two seeds). A buffer holding every frame makes each pass a full random permutation, at the
 same per-frame read cost; the first batch waits for one full read of the dataset.
 
+A buffer that held every frame of a camera-less dataset also keeps them for the next pass: LeRobot
+re-reads and re-assembles every frame (state / action history windows) at each pass, ~0.7 ms a
+frame, which on the quick preset's 22k frames was a 15-20 s wait per pass and per run. The later
+passes are fresh permutations of the same frames, drawn with the dataset's own rng, so what a run
+sees is distributed as before. Datasets with cameras are never kept (memory; image transforms).
+
 Applied in the warm training server's forked children only (``kisa_lerobot.study.warm_train``),
 just before they call LeRobot's ``lerobot_train.main()``; the process then exits.
 """
@@ -16,6 +22,8 @@ just before they call LeRobot's ``lerobot_train.main()``; the process then exits
 from __future__ import annotations
 
 import functools
+
+import numpy as np
 
 
 def use_streaming_shuffle_buffer(frames: int) -> None:
@@ -33,3 +41,21 @@ def use_streaming_shuffle_buffer(frames: int) -> None:
         original(self, *args, buffer_size=buffer_size, **kwargs)
 
     cls.__init__ = __init__
+    iterate = getattr(cls.__iter__, "__wrapped__", cls.__iter__)
+
+    @functools.wraps(iterate)
+    def __iter__(self):
+        kept = getattr(self, "_kisa_kept_frames", None)
+        if kept is not None:
+            rng = self.rng if self.shuffle else np.random.default_rng(self.seed)
+            for i in rng.permutation(len(kept)):
+                yield kept[i]
+            return
+        frames = []
+        for frame in iterate(self):
+            frames.append(frame)
+            yield frame
+        if not self.meta.camera_keys and len(frames) <= self.buffer_size:
+            self._kisa_kept_frames = frames
+
+    cls.__iter__ = __iter__
