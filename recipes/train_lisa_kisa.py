@@ -39,8 +39,8 @@ sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0
 
 Runtime. ``--preset quick`` measured 14 min 7 s here (2 cores, nothing else running): demos 144 s
 (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 45 s, annotation 26 s, 15
-lerobot-train runs of 600 x 64 samples 496 s (2 at a time; each waits ~15 s per pass for the
-whole-dataset shuffle buffer to fill), 15 evaluations of 12 chains 136 s. Every run writes its
+lerobot-train runs of 600 x 64 samples 496 s (2 at a time; each waited ~15 s per pass for the
+whole-dataset shuffle buffer to fill; now once per run), 15 evaluations of 12 chains 136 s. Every run writes its
 figures to ``wall_times.json``. The small presets use Playtable's 8 articulated tasks
 (``--task_set``): with tens of demos over all 34 tasks no method completed a subtask. What limits
 them (measured): the low level's training budget — handed the true current skill, LISA's low level
@@ -62,9 +62,10 @@ LISA+weak 0.18, LISA+KISA 0.25, LISA+GT 0.96.
   with 2 at a time. With CUDA the update is negligible and ``train_num_workers=4`` loaders cut the
   data time ~4x: ~1.5-2 h per run, ~9 h for 15 runs with ``--train_jobs=3`` on 16 cores;
 - evaluation: 1000 chains MEASURED at 541 s (9.0 min, 334 env steps/s, 2 env workers) for the
-  quick preset's LISA+KISA, which fails early (``benchmarks/bench_eval.py --num_chains=1000
+  quick preset's LISA+KISA, which fails early, and at 977 s (16.3 min, 258 env steps/s) for the 5x
+  study's LISA+GT (avg len 1.05) (``benchmarks/bench_eval.py --num_chains=1000
   --task_set=articulated --instruction_mode=chain``); a policy that used every step budget would
-  need ~45 min (extrapolated from the same steps/s): 2-10 h for 15 policies, less with
+  need ~58 min (extrapolated from the latter's steps/s): 2-15 h for 15 policies, less with
   ``--eval_envs=8`` on more cores.
 """
 
@@ -104,7 +105,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_steps=8,
         kisa_lr=3e-3,
         kisa_lr_schedule="cosine",
-        kisa_peak_criterion="f1_top1",
+        kisa_peak_criterion="f1",
         kisa_batch_size=4,
         kisa_width=32,
         kisa_layers=1,
@@ -142,7 +143,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_steps=150,
         kisa_lr=1e-3,
         kisa_lr_schedule="cosine",
-        kisa_peak_criterion="f1_top1",
+        kisa_peak_criterion="f1",
         kisa_batch_size=8,
         kisa_width=128,
         kisa_layers=2,
@@ -152,7 +153,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_camera_key="observation.images.static",
         weak_ft_steps=300,
         policy_seeds=3,
-        policy_steps=1000,
+        policy_steps=600,
         policy_batch_size=64,
         policy_lr=3e-3,
         skill_predictor_lr=1e-3,
@@ -243,11 +244,13 @@ class StudyConfig:
     """AdamW lr of KISA (paper 1e-4; the small presets use more to converge in few steps)."""
     kisa_lr_schedule: str | None = None
     """KISA's --loop.lr_schedule: 'constant' (paper) or 'cosine' (decay to 0 over kisa_steps; the
-    small presets)."""
+    small presets: quick-size labels on the policy demos top-1 0.353 -> 0.400, F1@100 0.369 -> 0.394)."""
     kisa_peak_criterion: str | None = None
     """How KISA's peak parameters are chosen on the labelled validation demos (--peak_search.criterion):
-    'f1' (keyframe F1@100) or 'f1_top1' (mean of F1@100 and per-frame top-1; the small presets, since
-    the policies read the per-frame skill: quick-size KISA's top-1 on the policy demos 0.40 vs 0.53)."""
+    'f1' (keyframe F1@100, every preset) or 'f1_top1' (mean of F1@100 and per-frame top-1). Measured:
+    'f1_top1' raised the labels' top-1 on the policy demos (quick 0.40 -> 0.53, 5x 0.59 -> 0.66) by
+    cutting them into more segments (number error 0.36 -> 0.92, 5x 2.30), and LISA+KISA did not gain
+    (quick 0.00 both; 5x 0.24 +- 0.10 vs 0.25 +- 0.03)."""
     kisa_batch_size: int | None = None
     kisa_width: int | None = None
     kisa_layers: int | None = None
