@@ -37,19 +37,19 @@ state-only history (``--policy.action_history=false``): with 40 demos a decision
 sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
 0.15, mean action 0.23; state-only 0.10 both ways).
 
-Runtime. ``--preset quick`` measured 14 min 7 s here (2 cores, nothing else running): demos 144 s
-(60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 45 s, annotation 26 s, 15
-lerobot-train runs of 600 x 64 samples 496 s (2 at a time; each waited ~15 s per pass for the
-whole-dataset shuffle buffer to fill; now once per run), 15 evaluations of 12 chains 136 s. Every run writes its
-figures to ``wall_times.json``. The small presets use Playtable's 8 articulated tasks
+Runtime. ``--preset quick`` measured 12 min 54 s from a fresh clone here (2 cores, nothing else
+running): demos 143 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 46 s,
+annotation 29 s, 15 lerobot-train runs of 600 x 64 samples 408 s (2 at a time; each waits ~15 s once
+for the whole-dataset shuffle buffer to fill, later passes reuse its frames), 15 evaluations of 12
+chains 140 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's 8 articulated tasks
 (``--task_set``): with tens of demos over all 34 tasks no method completed a subtask. What limits
 them (measured): the low level's training budget — handed the true current skill, LISA's low level
 trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400 / 700 / 1000 steps
-(cosine from 3e-3), and 600 steps is what fits 15 runs in the budget; the high level — its first
+(cosine from 3e-3), and 600 steps is what fits 15 runs in the budget (1000 steps: 14 min 58 s); the high level — its first
 skill of an unseen chain (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading
 tokens, 0.54 reading clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small
-presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the quick size).
-At the quick size LISA+GT completes a first subtask in 28 % of the chains, LISA+KISA in none; 5x
+presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.40 at the quick size).
+At the quick size LISA+GT completes a first subtask in 25 % of the chains, LISA+KISA in 1 of 36; 5x
 larger (200 policy demos x 2000 steps, README) the average lengths are LCBC 0.18, LISA 0.07,
 LISA+weak 0.18, LISA+KISA 0.25, LISA+GT 0.96.
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
@@ -104,7 +104,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         demo_workers=1,
         kisa_steps=8,
         kisa_lr=3e-3,
-        kisa_lr_schedule="cosine",
+        kisa_lr_schedule="constant",
         kisa_peak_criterion="f1",
         kisa_batch_size=4,
         kisa_width=32,
@@ -142,7 +142,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         demo_workers=2,
         kisa_steps=150,
         kisa_lr=1e-3,
-        kisa_lr_schedule="cosine",
+        kisa_lr_schedule="constant",
         kisa_peak_criterion="f1",
         kisa_batch_size=8,
         kisa_width=128,
@@ -243,14 +243,16 @@ class StudyConfig:
     kisa_lr: float | None = None
     """AdamW lr of KISA (paper 1e-4; the small presets use more to converge in few steps)."""
     kisa_lr_schedule: str | None = None
-    """KISA's --loop.lr_schedule: 'constant' (paper) or 'cosine' (decay to 0 over kisa_steps; the
-    small presets: quick-size labels on the policy demos top-1 0.353 -> 0.400, F1@100 0.369 -> 0.394)."""
+    """KISA's --loop.lr_schedule: 'constant' (paper, every preset) or 'cosine' (decay to 0 over
+    kisa_steps). Measured, labels on the policy demos: quick top-1 0.353 -> 0.400, F1@100 0.369 ->
+    0.394; 5x top-1 0.587 -> 0.505, F1@100 0.320 -> 0.357, and LISA+KISA 0.25 +- 0.03 -> 0.15 +- 0.05."""
     kisa_peak_criterion: str | None = None
     """How KISA's peak parameters are chosen on the labelled validation demos (--peak_search.criterion):
-    'f1' (keyframe F1@100, every preset) or 'f1_top1' (mean of F1@100 and per-frame top-1). Measured:
-    'f1_top1' raised the labels' top-1 on the policy demos (quick 0.40 -> 0.53, 5x 0.59 -> 0.66) by
-    cutting them into more segments (number error 0.36 -> 0.92, 5x 2.30), and LISA+KISA did not gain
-    (quick 0.00 both; 5x 0.24 +- 0.10 vs 0.25 +- 0.03)."""
+    'f1' (keyframe F1@100, every preset) or 'f1_top1' (mean of F1@100 and per-frame top-1). Measured
+    with the cosine schedule: 'f1_top1' raised the labels' top-1 on the policy demos (quick 0.40 ->
+    0.53, 5x 0.51 -> 0.66) by cutting them into more segments (number error quick 0.36 -> 0.92, 5x
+    0.28 -> 2.30); LISA+KISA 5x 0.15 +- 0.05 -> 0.24 +- 0.10, i.e. back to the constant-lr 'f1' labels'
+    0.25 +- 0.03."""
     kisa_batch_size: int | None = None
     kisa_width: int | None = None
     kisa_layers: int | None = None
