@@ -37,18 +37,18 @@ state-only history (``--policy.action_history=false``): with 40 demos a decision
 sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
 0.15, mean action 0.23; state-only 0.10 both ways).
 
-Runtime. ``--preset quick`` measured 12 min 54 s from a fresh clone here (2 cores, nothing else
-running): demos 143 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 46 s,
-annotation 29 s, 15 lerobot-train runs of 600 x 64 samples 408 s (2 at a time; each waits ~15 s once
+Runtime. ``--preset quick`` measured 12 min 35 s from a fresh clone here (2 cores, nothing else
+running): demos 156 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 43 s,
+annotation 30 s, 15 lerobot-train runs of 600 x 64 samples 403 s (2 at a time; each waits ~15 s once
 for the whole-dataset shuffle buffer to fill, later passes reuse its frames), 15 evaluations of 12
-chains 140 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's 8 articulated tasks
+chains 114 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's 8 articulated tasks
 (``--task_set``): with tens of demos over all 34 tasks no method completed a subtask. What limits
 them (measured): the low level's training budget — handed the true current skill, LISA's low level
 trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400 / 700 / 1000 steps
 (cosine from 3e-3), and 600 steps is what fits 15 runs in the budget (1000 steps: 14 min 58 s); the high level — its first
 skill of an unseen chain (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading
 tokens, 0.54 reading clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small
-presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.40 at the quick size).
+presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the quick size).
 At the quick size LISA+GT completes a first subtask in 25 % of the chains, LISA+KISA in 1 of 36; 5x
 larger (200 policy demos x 2000 steps, README) the average lengths are LCBC 0.18, LISA 0.07,
 LISA+weak 0.18, LISA+KISA 0.25, LISA+GT 0.96.
