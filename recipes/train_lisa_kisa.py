@@ -41,17 +41,18 @@ Runtime. ``--preset quick`` measured 12 min 35 s from a fresh clone here (2 core
 running): demos 156 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 43 s,
 annotation 30 s, 15 lerobot-train runs of 600 x 64 samples 403 s (2 at a time; each waits ~15 s once
 for the whole-dataset shuffle buffer to fill, later passes reuse its frames), 15 evaluations of 12
-chains 114 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's 8 articulated tasks
-(``--task_set``): with tens of demos over all 34 tasks no method completed a subtask. What limits
-them (measured): the low level's training budget — handed the true current skill, LISA's low level
-trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400 / 700 / 1000 steps
-(cosine from 3e-3), and 600 steps is what fits 15 runs in the budget (1000 steps: 14 min 58 s); the high level — its first
-skill of an unseen chain (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading
-tokens, 0.54 reading clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small
-presets read clauses (``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the quick size).
-At the quick size LISA+GT completes a first subtask in 25 % of the chains, LISA+KISA in 1 of 36; 5x
-larger (200 policy demos x 2000 steps, README) the average lengths are LCBC 0.18, LISA 0.07,
-LISA+weak 0.18, LISA+KISA 0.25, LISA+GT 0.96.
+chains 114 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's
+8 articulated tasks (``--task_set``): with tens of demos over all 34 tasks no method completed a
+subtask. What limits them (measured): the low level's training budget — handed the true current
+skill, LISA's low level trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400
+/ 700 / 1000 steps (cosine from 3e-3), and 600 steps is what fits 15 runs in the budget (1000 steps:
+14 min 58 s); the high level — its first skill of an unseen chain
+(``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading tokens, 0.54 reading
+clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small presets read clauses
+(``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the quick size). At the quick size
+LISA+GT completes a first subtask in 25 % of the chains, LISA+KISA in 1 of 36; 5x larger (200 policy
+demos x 2000 steps, README) the average lengths are LCBC 0.18, LISA 0.07, LISA+weak 0.18, LISA+KISA
+0.25, LISA+GT 0.96.
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
