@@ -101,6 +101,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         max_tasks=3,
         task_set="articulated",
         demo_perturb=0.0,
+        demo_video_codec="libsvtav1",
         static_size=64,
         demo_workers=1,
         kisa_steps=8,
@@ -139,6 +140,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         max_tasks=5,
         task_set="articulated",
         demo_perturb=0.0,
+        demo_video_codec="libsvtav1",
         static_size=64,
         demo_workers=2,
         kisa_steps=150,
@@ -177,6 +179,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         max_tasks=10,
         task_set="all",
         demo_perturb=0.0,
+        demo_video_codec="libsvtav1",
         static_size=128,
         demo_workers=2,
         kisa_steps=2000,
@@ -238,6 +241,8 @@ class StudyConfig:
     demo_perturb: float | None = None
     """DART-style demos (DemoConfig.perturb_actions): the experts execute N(0, this)-perturbed moves and
     the demos record the clean action, so policies see corrections from off-path states."""
+    demo_video_codec: str | None = None
+    """The demos' camera codec (DemoConfig.video_codec): "libsvtav1" (LeRobot's default) or "h264"."""
     static_size: int | None = None
     demo_workers: int | None = None
     kisa_steps: int | None = None
@@ -336,7 +341,7 @@ def resolve(cfg: StudyConfig) -> Resolved:
 # ---------------------------------------------------------------------------------------- stages
 def _demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test: int):
     from kisa_lerobot.encoders.embed import split_camera_key
-    from kisa_lerobot.sim.playtable.demos import GRIPPER_KEY, DemoConfig
+    from kisa_lerobot.sim.playtable.demos import GRIPPER_KEY, DemoConfig, balanced_shard_size
 
     return DemoConfig(
         output_dir=str(out),
@@ -349,8 +354,9 @@ def _demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test:
         perturb_actions=r.demo_perturb,
         seed=seed,
         static_size=r.static_size,
+        video_codec=r.demo_video_codec,
         gripper_camera=GRIPPER_KEY in split_camera_key(r.kisa_camera_key),
-        shard_size=max(1, min(10, -(-max(train, 1) // max(1, r.demo_workers)))),
+        shard_size=balanced_shard_size([train, test], max(1, r.demo_workers)),
         workers=r.demo_workers,
         contact_sheet=True,
     )

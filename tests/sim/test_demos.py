@@ -142,10 +142,18 @@ def episode_range(ds, ep: int) -> tuple[int, int]:
 
 
 def test_two_workers_give_the_same_episodes(tmp_path):
-    """Shards generated in parallel worker processes hold exactly the episodes their seeds define."""
-    cfg = small_config(tmp_path, test_episodes=0, workers=2, contact_sheet=False, max_tasks=2)
+    """Shards generated in parallel worker processes hold exactly the episodes their seeds define
+    (here with the h264 camera codec, which LeRobot records and decodes like its default AV1)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    cfg = small_config(
+        tmp_path, test_episodes=0, workers=2, contact_sheet=False, max_tasks=2, video_codec="h264"
+    )
     paths = generate_demos(cfg)
     summaries = json.loads((paths["train"] / demos.EPISODES_META_FILE).read_text())
+    info = json.loads((paths["train"] / "meta" / "info.json").read_text())
+    assert info["features"][demos.STATIC_KEY]["info"]["video.codec"] == "h264"
+    ds = LeRobotDataset("local/playtable_demos_train", root=paths["train"], video_backend="pyav")
     from kisa_lerobot.sim.playtable.env import PlaytableEnv
 
     env = PlaytableEnv(static_size=48, gripper_camera=False)
@@ -153,8 +161,13 @@ def test_two_workers_give_the_same_episodes(tmp_path):
         for ep, s in enumerate(summaries):
             direct = generate_with_retries(env, cfg, "train", ep)
             assert (s["tasks"], s["keyframes"], s["seed"]) == (direct.tasks, direct.keyframes, direct.seed)
+            lo, hi = episode_range(ds, ep)
+            decoded = ds[hi - 1][demos.STATIC_KEY].numpy().transpose(1, 2, 0) * 255
+            assert np.abs(decoded - direct.static[-1]).mean() < 6.0, ep
     finally:
         env.close()
+    with pytest.raises(ValueError, match="video_codec"):
+        generate_demos(small_config(tmp_path / "bad", video_codec="mjpeg"))
 
 
 def test_articulated_perturbed_demos(tmp_path):
@@ -180,3 +193,14 @@ def test_articulated_perturbed_demos(tmp_path):
         assert s["tasks"] == direct.tasks and s["keyframes"] == direct.keyframes  # seeded
     with pytest.raises(ValueError, match="articulated"):
         generate_demos(small_config(tmp_path / "bad", task_set="doors"))
+
+
+def test_balanced_shard_size_finishes_uneven_splits_sooner():
+    # 48 + 12 episodes on 2 workers: shards of 10 end after 30 + 10 episode-times, shards of 6
+    # after 24 + 6 (the quick study preset's labelled set)
+    assert demos.balanced_shard_size([48, 12], workers=2) == 6
+    assert demos.balanced_shard_size([100, 0], workers=2) == 10  # already even: the largest size
+    assert demos.balanced_shard_size([3, 1], workers=2) == 2  # (2, 1) + (1) beats (3) + (1)
+    assert demos.balanced_shard_size([7], workers=1) == 10  # one worker: fewest shards
+    with pytest.raises(ValueError, match="workers"):
+        demos.balanced_shard_size([4], workers=0)

@@ -40,6 +40,11 @@ VIDEO_PRESET = 12  # libsvtav1 speed preset (LeRobot's default); 13 saves nothin
 # ~1.2 ms (8: ~0.9). A random single-frame read with pyav then costs ~3.7 instead of ~3.2 ms (opening the
 # container dominates it); sequential (streaming) reads are unaffected.
 VIDEO_GOP = 4
+# RGBEncoderConfig options per DemoConfig.video_codec (both at LeRobot's default CRF 30)
+VIDEO_CODECS = {
+    "libsvtav1": {"vcodec": "libsvtav1", "preset": VIDEO_PRESET},
+    "h264": {"vcodec": "h264", "preset": "ultrafast"},
+}
 STATS_SIDE = 32  # image stats of an episode use a pixel grid of at most ~32 px a side (see _video_stats)
 
 
@@ -62,6 +67,10 @@ class DemoConfig:
     corrections from off-path states. 0 = the plain expert (its own small noise only)."""
     static_size: int = 128
     gripper_camera: bool = True
+    video_codec: str = "libsvtav1"
+    """The cameras' codec: "libsvtav1" (LeRobot's default; speed preset 12) or "h264" (libx264 preset
+    ultrafast): measured on 128 px frames, 0.21 vs 1.38 ms CPU per frame to encode, 0.09 vs 0.25 to
+    decode (see VIDEO_CODECS)."""
     shard_size: int = 10
     workers: int = 2
     max_steps_per_task: int = 180  # 12 s at 15 Hz; a demo whose expert needs more is redrawn
@@ -349,7 +358,7 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu:
             robot_type="playtable_hand",
             use_videos=True,
             # frames go straight into the encoder (no PNG round trip), encoded once per episode
-            rgb_encoder=RGBEncoderConfig(preset=VIDEO_PRESET, g=VIDEO_GOP),
+            rgb_encoder=RGBEncoderConfig(g=VIDEO_GOP, **VIDEO_CODECS[cfg.video_codec]),
             streaming_encoding=True,
         )
         clock = _add_cpu(cpu, "dataset create", clock)
@@ -414,6 +423,28 @@ def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str]) -> dict:
     cpu["write (total)"] = time.process_time() - t
     frames = sum(r.length for r in records)
     return {"path": path, "frames": frames, "episodes": len(records), "cpu": cpu}
+
+
+def balanced_shard_size(counts: list[int], workers: int, cap: int = 10) -> int:
+    """The shard size (1..``cap`` episodes) that finishes splits of ``counts`` episodes soonest on
+    ``workers`` processes, ties to the larger size (fewer shards to merge).
+
+    Why: a pool hands each free worker the next shard, so a split of 48 episodes in shards of 10
+    keeps one worker busy for 30 episodes while the other stops at 18, and a 12-episode split in
+    shards of 10 runs 10 on one worker; shards of 6 take 24 and 6. Episode costs are taken as equal."""
+    if workers < 1 or cap < 1:
+        raise ValueError(f"need workers >= 1 and cap >= 1, got {workers} and {cap}.")
+
+    def makespan(size: int) -> int:
+        total = 0
+        for n in counts:
+            loads = [0] * workers
+            for start in range(0, n, size):
+                loads[loads.index(min(loads))] += min(size, n - start)
+            total += max(loads)
+        return total
+
+    return min(range(cap, 0, -1), key=makespan)
 
 
 def _shard_jobs(cfg: DemoConfig, split: str, num_episodes: int, work: Path) -> Iterator[tuple]:
@@ -504,6 +535,10 @@ def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[s
     """Generate every split of `cfg` (resuming any interrupted one); `timings`: see generate_split."""
     if cfg.min_tasks < 1 or cfg.max_tasks < cfg.min_tasks:
         raise ValueError(f"need 1 <= min_tasks <= max_tasks, got {cfg.min_tasks}..{cfg.max_tasks}")
+    if cfg.video_codec not in VIDEO_CODECS:
+        raise ValueError(
+            f"Unknown DemoConfig.video_codec {cfg.video_codec!r}; use one of {sorted(VIDEO_CODECS)}."
+        )
     from kisa_lerobot.sim.playtable.tasks import task_set
 
     task_set(cfg.task_set)  # an unknown name fails here, before any worker starts
