@@ -37,11 +37,11 @@ state-only history (``--policy.action_history=false``): with 40 demos a decision
 sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
 0.15, mean action 0.23; state-only 0.10 both ways).
 
-Runtime. ``--preset quick`` measured 12 min 35 s from a fresh clone here (2 cores, nothing else
-running): demos 156 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 43 s,
-annotation 30 s, 15 lerobot-train runs of 600 x 64 samples 403 s (2 at a time; each waits ~15 s once
+Runtime. ``--preset quick`` measured 12 min 33 s from a fresh clone here (2 cores, nothing else
+running): demos 129 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 43 s,
+annotation 30 s, 15 lerobot-train runs of 600 x 64 samples 401 s (2 at a time; each waits ~15 s once
 for the whole-dataset shuffle buffer to fill, later passes reuse its frames), 15 evaluations of 12
-chains 114 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's
+chains 141 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's
 8 articulated tasks (``--task_set``): with tens of demos over all 34 tasks no method completed a
 subtask. What limits them (measured): the low level's training budget — handed the true current
 skill, LISA's low level trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400
@@ -268,7 +268,9 @@ class StudyConfig:
     kisa_camera_key: str | None = None
     """The camera(s) KISA and the weak annotator watch; several joined with '+', e.g.
     "observation.images.static+observation.images.gripper" (the demos then also render the gripper
-    camera)."""
+    camera). Measured on the quick data (3 KISA seeds, labels on the policy demos): static 64 px top-1
+    0.35-0.42; both cameras with --static_size=128 --kisa_image_size=112 0.62, ~3 min more per run;
+    LISA+KISA did not gain from it (README, Policy study)."""
     weak_ft_steps: int | None = None
     policy_seeds: int | None = None
     policy_steps: int | None = None
