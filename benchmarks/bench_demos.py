@@ -34,6 +34,7 @@ class BenchConfig:
     shard_size: int = 10
     static_size: int = 128
     gripper_camera: bool = True
+    video_codec: str = "libsvtav1"  # DemoConfig.video_codec: libsvtav1 (LeRobot's default) or h264
     keep_dir: str | None = None
 
 
@@ -77,6 +78,7 @@ def main() -> None:
         shard_size=bench.shard_size,
         static_size=bench.static_size,
         gripper_camera=bench.gripper_camera,
+        video_codec=bench.video_codec,
         contact_sheet=False,
     )
     load0 = os.getloadavg()[0]
