@@ -5,7 +5,9 @@
 
 Keyframes, per-frame skills and confidence are added as columns, the library and provenance as
 ``meta/skills.json``, and LeRobot-native ``language_persistent`` subtask rows (see
-``kisa_lerobot.data.writer``). Episodes are streamed one at a time.
+``kisa_lerobot.data.writer``). Episodes are streamed one at a time. ``--align_to_task=true``: where each
+episode's task lists its subtasks ("open the drawer, then turn on the green led"), the segments are
+those skills in that order and KISA only places their boundaries.
 """
 
 from dataclasses import dataclass
@@ -24,6 +26,10 @@ class AnnotateConfig:
     # default: the checkpoint's camera(s); another dataset's keys for the same views, joined with '+'
     camera_key: str | None = None
     skill_library: str | None = None  # optional JSON library; must equal the checkpoint's
+    # segments follow the skills each episode's task string names, in order (a chain of library
+    # skills joined by task_separator), placed by the chain alignment instead of confidence peaks
+    align_to_task: bool = False
+    task_separator: str = ", then "
     cache_dir: str | None = None
     overwrite: bool = False
     push_to_hub: bool = False
@@ -55,6 +61,8 @@ def run(cfg: AnnotateConfig) -> Path:
         push_to_hub=cfg.push_to_hub,
         private=cfg.private,
         skill_library=library,
+        align_to_task=cfg.align_to_task,
+        task_separator=cfg.task_separator,
     )
 
 

@@ -115,6 +115,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_image_size=64,
         kisa_num_frames=30,
         kisa_camera_key="observation.images.static",
+        align_to_task=True,
         weak_ft_steps=20,
         policy_seeds=1,
         policy_steps=2,
@@ -154,6 +155,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_image_size=64,
         kisa_num_frames=50,
         kisa_camera_key="observation.images.static",
+        align_to_task=True,
         weak_ft_steps=300,
         policy_seeds=3,
         policy_steps=600,
@@ -193,6 +195,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_image_size=112,
         kisa_num_frames=100,
         kisa_camera_key="observation.images.static",
+        align_to_task=True,
         weak_ft_steps=2000,
         policy_seeds=3,
         policy_steps=20000,
@@ -271,6 +274,12 @@ class StudyConfig:
     camera). Measured on the quick data (3 KISA seeds, labels on the policy demos): static 64 px top-1
     0.35-0.42; both cameras with --static_size=128 --kisa_image_size=112 0.62, ~3 min more per run;
     LISA+KISA did not gain from it (README, Policy study)."""
+    align_to_task: bool | None = None
+    """KISA and the weak annotator label each policy demo's segments with the skills its chain
+    instruction names, in order, and only place the boundaries (kisa-annotate --align_to_task; every
+    preset). False: the paper's setting, skills chosen from the whole library by the confidence peaks.
+    results.md also reports an instruction-only reference (the same alignment with no similarities,
+    segment lengths from the labelled demos' durations alone)."""
     weak_ft_steps: int | None = None
     policy_seeds: int | None = None
     policy_steps: int | None = None
@@ -501,6 +510,22 @@ def _annotation_quality(pred: dict, truth: dict) -> dict[str, float]:
     return {k: stats[k]["mean"] for k in ("f1_100", "number_error", "top1") if k in stats}
 
 
+def _instruction_only(ds, results: dict, annotator) -> dict:
+    """The reference without vision: each demo split into the skills its task names by the KISA
+    checkpoint's duration prior alone (``align_chain`` with no similarities)."""
+    from kisa_lerobot.data.dataset_io import episode_task
+    from kisa_lerobot.model.chain_alignment import align_chain, parse_chain
+    from kisa_lerobot.pipeline.predict import to_native
+
+    prior, config = annotator.checkpoint.chain_aligner()
+    out = {}
+    for e, a in results.items():
+        order = parse_chain(episode_task(ds, e), annotator.library.aliases())
+        seg = align_chain(None, order, a.sampled_indices, prior, config, len(annotator.library))
+        out[e] = to_native(seg, a.sampled_indices, a.length).to_annotation(e)
+    return out
+
+
 def stage_policy_data(
     r: Resolved, root: Path, demos: dict[str, Path], kisa_ckpt: Path, enc: Encoders
 ) -> dict[str, dict]:
@@ -526,18 +551,26 @@ def stage_policy_data(
 
         annotator = KisaAnnotator.from_pretrained(kisa_ckpt, device=r.device, vision_encoder=enc.vision)
         ds = open_dataset(None, root=video_root)
-        pred = {
-            e: a.to_episode_annotation(e)
-            for e, a in annotator.annotate_episodes(ds, cache_dir=cache, progress=r.progress)
-        }
+        results = dict(
+            annotator.annotate_episodes(
+                ds, cache_dir=cache, progress=r.progress, align_to_task=r.align_to_task
+            )
+        )
+        pred = {e: a.to_episode_annotation(e) for e, a in results.items()}
         path = write_variant(
             gt["root"], pred, annotator.library, base / "kisa" / "data", "local/playtable_policy_kisa", "kisa"
         )
-        return {
+        truth = read_annotations(ds)
+        out = {
             "root": str(path),
             "repo_id": "local/playtable_policy_kisa",
-            "quality": _annotation_quality(pred, read_annotations(ds)),
+            "quality": _annotation_quality(pred, truth),
         }
+        if r.align_to_task:
+            out["quality_instruction_only"] = _annotation_quality(
+                _instruction_only(ds, results, annotator), truth
+            )
+        return out
 
     def annotate_weak():
         from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
@@ -561,16 +594,25 @@ def stage_policy_data(
             progress=r.progress,
         )
         weak = WeakAnnotator.fit(eps, enc.text.encode_texts(list(library.texts)), library, cfg, r.progress)
+        chain = {}
+        if r.align_to_task:
+            val = open_dataset(None, root=demos["labelled_test"])
+            val_eps = load_labelled_episodes(
+                val, read_annotations(val), enc.vision, r.kisa_camera_key, sampling, EmbeddingCache(cache)
+            )
+            chain = weak.fit_chain_alignment(eps, val_eps)
         ds = open_dataset(None, root=video_root)
-        pred = weak.annotate_dataset(ds, enc.vision, r.kisa_camera_key, sampling, cache, r.progress)
+        pred = weak.annotate_dataset(
+            ds, enc.vision, r.kisa_camera_key, sampling, cache, r.progress, r.align_to_task
+        )
         path = write_variant(
             gt["root"],
             pred,
             library,
             base / "weak" / "data",
             "local/playtable_policy_weak",
-            "weak:uvd+ft-",
-            cfg.to_dict(),
+            "weak:ft-aligned" if r.align_to_task else "weak:uvd+ft-",
+            {**cfg.to_dict(), "chain_alignment": chain},
         )
         return {
             "root": str(path),
@@ -582,7 +624,9 @@ def stage_policy_data(
     if "kisa" in needed:
         out["kisa"] = run_stage(
             Stage(
-                "policy_data/kisa", base / "kisa", {"source": str(video_root), "checkpoint": str(kisa_ckpt)}
+                "policy_data/kisa",
+                base / "kisa",
+                {"source": str(video_root), "checkpoint": str(kisa_ckpt), "align_to_task": r.align_to_task},
             ),
             annotate_kisa,
         )
@@ -598,6 +642,7 @@ def stage_policy_data(
                     "num_frames": r.kisa_num_frames,
                     "image_size": r.kisa_image_size,
                     "seed": r.seed,
+                    "align_to_task": r.align_to_task,
                 },
             ),
             annotate_weak,
@@ -722,6 +767,10 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
     def work():
         summaries = summarise_methods(files, METHOD_LABELS)
         quality = {k: v.get("quality") for k, v in data.items() if v.get("quality")}
+        if data.get("kisa", {}).get("quality_instruction_only"):
+            quality["instruction order + durations only, no vision"] = data["kisa"][
+                "quality_instruction_only"
+            ]
         notes = [
             f"preset `{r.preset}`: {r.policy_episodes} policy demos, {r.labelled_episodes} labelled demos for KISA, "
             f"{r.policy_steps} lerobot-train steps x batch {r.policy_batch_size}, {r.eval_chains} chains of 5 "

@@ -77,6 +77,17 @@ def camera_keys(dataset) -> list[str]:
     return list(dataset.meta.camera_keys)
 
 
+def episode_task(dataset, episode_index: int) -> str:
+    """The one task string of an episode (``meta.episodes[e]["tasks"]``); an error if it has several."""
+    tasks = list(dataset.meta.episodes[int(episode_index)]["tasks"])
+    if len(tasks) != 1:
+        raise ValueError(
+            f"Episode {episode_index} of {dataset.repo_id} has {len(tasks)} task strings {tasks}; aligning "
+            "to the task needs exactly one per episode (the chain of its subtasks)."
+        )
+    return str(tasks[0])
+
+
 def _check_camera(dataset, camera_key: str) -> None:
     keys = camera_keys(dataset)
     if camera_key not in keys:

@@ -114,6 +114,10 @@ class SkillLibrary:
         """Per skill, the text used for embedding and subtask rows (see ``Skill.text``)."""
         return tuple(s.text for s in self.skills)
 
+    def aliases(self) -> list[list[str]]:
+        """Per skill, every string that names it: name, text, then its other instructions."""
+        return [list(dict.fromkeys([s.name, s.text, *s.instructions])) for s in self.skills]
+
     def index(self, name: str) -> int:
         """Position of the skill called ``name``; KeyError naming the known skills otherwise."""
         try:

@@ -6,7 +6,8 @@
 
 Per episode: sample frames as in training -> frozen vision encoder -> ONE causal forward pass of the
 temporal module -> cosine to the stored skill-text embeddings -> peaks of the confidence -> one skill
-per segment -> mapped back to native frames. The text encoder is never loaded: the checkpoint carries
+per segment -> mapped back to native frames. Given the episode's task and ``align_to_task``, the
+segments instead follow the skills the task names, in order (``kisa_lerobot.model.chain_alignment``). The text encoder is never loaded: the checkpoint carries
 the library's text embeddings. A dataset is streamed episode by episode (only the small per-frame
 annotation arrays are kept), validated completely, and only then written through the atomic writer,
 so a bad episode leaves nothing half-written.
@@ -23,10 +24,17 @@ import torch
 from tqdm import tqdm
 
 from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment
+from kisa_lerobot.data.dataset_io import episode_task
 from kisa_lerobot.data.skill_library import SkillLibrary
 from kisa_lerobot.encoders.base import NonFiniteEmbeddingError
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.encoders.sampling import EmptyEpisodeError
+from kisa_lerobot.model.chain_alignment import (
+    DEFAULT_SEPARATOR,
+    TaskNotInLibraryError,
+    align_chain,
+    parse_chain,
+)
 from kisa_lerobot.pipeline.checkpoint import (
     CheckpointMismatchError,
     KisaCheckpoint,
@@ -141,10 +149,25 @@ class KisaAnnotator:
 
     # ---- one episode -------------------------------------------------------------------------------
     def annotate_embeddings(
-        self, embeddings: torch.Tensor, indices: np.ndarray, length: int, episode: str = "video"
+        self,
+        embeddings: torch.Tensor,
+        indices: np.ndarray,
+        length: int,
+        episode: str = "video",
+        task: str | None = None,
+        task_separator: str = DEFAULT_SEPARATOR,
     ) -> VideoAnnotation:
         """Annotate from frame embeddings [T', Dv] of the native frames ``indices`` of a ``length``-frame
-        episode (as produced by the checkpoint's ``FrameSampling``)."""
+        episode (as produced by the checkpoint's ``FrameSampling``). With ``task`` (a chain of library
+        skills joined by ``task_separator``), the segments are those skills in that order, placed by
+        the chain alignment instead of the confidence peaks."""
+        order = None
+        if task is not None:
+            try:
+                order = parse_chain(task, self.library.aliases(), task_separator)
+            except TaskNotInLibraryError as e:
+                raise TaskNotInLibraryError(f"{episode}: {e}") from None
+            prior, align = self.checkpoint.chain_aligner()
         if length < 2 or len(indices) < 2:
             raise EpisodeTooShortError(
                 f"{episode} has {length} frame(s); KISA needs at least 2 frames to place a keyframe. Drop "
@@ -167,7 +190,10 @@ class KisaAnnotator:
             v = self.module(emb[None].to(self.device))[0]
             text = torch.nn.functional.normalize(self.text_embeddings.to(self.device), dim=-1)
             sim = (torch.nn.functional.normalize(v, dim=-1) @ text.T).double().cpu().numpy()
-        seg = segment_from_similarity(sim, self.peak)
+        if order is None:
+            seg = segment_from_similarity(sim, self.peak)
+        else:
+            seg = align_chain(sim, order, np.asarray(indices), prior, align)
         pred: NativePrediction = to_native(seg, np.asarray(indices), int(length))
         ann = pred.to_annotation(0)
         return VideoAnnotation(
@@ -183,12 +209,16 @@ class KisaAnnotator:
         )
 
     def annotate_video(
-        self, frames: np.ndarray | dict[str, np.ndarray], skill_library: SkillLibrary | None = None
+        self,
+        frames: np.ndarray | dict[str, np.ndarray],
+        skill_library: SkillLibrary | None = None,
+        task: str | None = None,
     ) -> VideoAnnotation:
         """Annotate uint8 frames [T, H, W, 3]; for a checkpoint that watches several cameras, a dict
         ``{camera_key: frames}`` with every camera of ``checkpoint.cameras``, all of the same length.
         ``skill_library`` (optional) must equal the checkpoint's; a different one is refused with the
-        list of differences."""
+        list of differences. ``task`` (optional): the instruction as a chain of library skills, to
+        align the segments to (see ``annotate_embeddings``)."""
         check_library(self.library, skill_library)
         cams = self.checkpoint.cameras
         if not isinstance(frames, dict):
@@ -220,7 +250,7 @@ class KisaAnnotator:
             raise EpisodeTooShortError("The video has 1 frame; KISA needs at least 2 frames.")
         indices = self.checkpoint.sampling.sample_indices(length)
         emb = torch.cat([self.vision_encoder.encode_frames(v[indices]) for v in videos], dim=-1)
-        return self.annotate_embeddings(emb, indices, length)
+        return self.annotate_embeddings(emb, indices, length, task=task)
 
     # ---- datasets ----------------------------------------------------------------------------------
     def annotate_episodes(
@@ -231,9 +261,12 @@ class KisaAnnotator:
         episodes: list[int] | None = None,
         times: PhaseTimes | None = None,
         progress: bool = True,
+        align_to_task: bool = False,
+        task_separator: str = DEFAULT_SEPARATOR,
     ):
         """Yield ``(episode_index, VideoAnnotation)`` one episode at a time (decode -> encode -> module).
-        With ``times``, seconds are added under ``decode``, ``encoder`` and ``temporal_peaks``."""
+        With ``times``, seconds are added under ``decode``, ``encoder`` and ``temporal_peaks``.
+        ``align_to_task``: each episode's segments follow the skills its task string names."""
         from kisa_lerobot.encoders.cache import EmbeddingCache
         from kisa_lerobot.encoders.embed import embed_dataset_episodes
 
@@ -253,6 +286,14 @@ class KisaAnnotator:
                     f"Episode {e} of {dataset.repo_id} has 1 frame; KISA needs at least 2. Drop it first "
                     "(lerobot.datasets.dataset_tools.delete_episodes)."
                 )
+        tasks = {e: episode_task(dataset, e) for e in wanted} if align_to_task else {}
+        if align_to_task:  # every task checked before any decoding
+            self.checkpoint.chain_aligner()
+            for e, task in tasks.items():
+                try:
+                    parse_chain(task, self.library.aliases(), task_separator)
+                except TaskNotInLibraryError as err:
+                    raise TaskNotInLibraryError(f"Episode {e} of {dataset.repo_id}: {err}") from None
         times = times if times is not None else PhaseTimes()
         encoder = TimedVisionEncoder(self.vision_encoder, times)
         cache = EmbeddingCache(cache_dir) if cache_dir else None
@@ -271,7 +312,12 @@ class KisaAnnotator:
             t1 = time.perf_counter()
             length = int(dataset.meta.episodes[int(ep_idx)]["length"])
             result = self.annotate_embeddings(
-                emb, indices, length, episode=f"Episode {ep_idx} of {dataset.repo_id}"
+                emb,
+                indices,
+                length,
+                episode=f"Episode {ep_idx} of {dataset.repo_id}",
+                task=tasks.get(int(ep_idx)),
+                task_separator=task_separator,
             )
             times.add("temporal_peaks", time.perf_counter() - t1)
             bar.update()
@@ -292,10 +338,13 @@ class KisaAnnotator:
         times: PhaseTimes | None = None,
         progress: bool = True,
         skill_library: SkillLibrary | None = None,
+        align_to_task: bool = False,
+        task_separator: str = DEFAULT_SEPARATOR,
     ) -> Path:
         """Write an annotated copy of ``dataset`` (a ``LeRobotDataset`` or a local root) at
         ``output_dir``; returns its path. ``push_to_hub`` uploads it as ``hub_repo_id`` (default
-        ``repo_id``). ``skill_library`` (optional) must equal the checkpoint's."""
+        ``repo_id``). ``skill_library`` (optional) must equal the checkpoint's. ``align_to_task``:
+        segments follow the skills each episode's task names (see ``annotate_embeddings``)."""
         from kisa_lerobot.data import open_dataset, write_annotated_dataset
         from kisa_lerobot.data.writer import default_provenance
 
@@ -314,13 +363,24 @@ class KisaAnnotator:
         times = times if times is not None else PhaseTimes()
         annotations = {
             e: r.to_episode_annotation(e)
-            for e, r in self.annotate_episodes(dataset, camera_key, cache_dir, None, times, progress)
+            for e, r in self.annotate_episodes(
+                dataset, camera_key, cache_dir, None, times, progress, align_to_task, task_separator
+            )
         }
         provenance = default_provenance(
             annotator="kisa",
             checkpoint_sha256=self.checkpoint.sha256,
             parameters={
                 "peak": self.peak.to_dict(),
+                "align_to_task": align_to_task,
+                **(
+                    {
+                        "chain_alignment": self.checkpoint.chain_alignment["config"],
+                        "task_separator": task_separator,
+                    }
+                    if align_to_task
+                    else {}
+                ),
                 "vision_encoder": self.checkpoint.vision.id,
                 "text_encoder": self.checkpoint.text.id,
                 "camera_key": camera_key or self.checkpoint.camera_key,

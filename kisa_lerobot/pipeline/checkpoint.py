@@ -6,7 +6,8 @@ A checkpoint folder holds
   (registry name, the encoder's identity string ``id`` which includes its weights and input size,
   feature size), the camera, the frame sampling, the skill library and its sha256, the temporal
   module's sizes, the loss config it was trained with, the peak-picking parameters chosen on
-  validation data, the training step and hyper-parameters;
+  validation data, the chain-alignment prior (per-skill segment lengths of the training episodes)
+  and parameters chosen on validation data, the training step and hyper-parameters;
 - ``model.safetensors``: the temporal module's weights;
 - ``skill_text.safetensors``: the frozen text embeddings of the library (row = skill index), so an
   annotator never has to load the text encoder;
@@ -34,6 +35,7 @@ from safetensors.torch import load_file, save_file
 from kisa_lerobot.data.skill_library import SkillLibrary
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.encoders.sampling import FrameSampling
+from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior
 from kisa_lerobot.model.inference import PeakConfig
 from kisa_lerobot.model.losses import LossConfig
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
@@ -102,6 +104,8 @@ class KisaCheckpoint:
     step: int = 0
     train: dict[str, Any] = field(default_factory=dict)
     peak_selection: dict[str, Any] = field(default_factory=dict)
+    # {"config": ChainAlignConfig, "durations": DurationPrior, "selection": summary}; {} = none fitted
+    chain_alignment: dict[str, Any] = field(default_factory=dict)
     optimizer_state: dict | None = None
     rng_state: dict[str, torch.Tensor] | None = None
     sha256: str | None = None  # of model.safetensors, set by save / load
@@ -122,6 +126,7 @@ class KisaCheckpoint:
             "step": int(self.step),
             "train": self.train,
             "peak_selection": self.peak_selection,
+            "chain_alignment": self.chain_alignment,
         }
 
     @property
@@ -133,6 +138,22 @@ class KisaCheckpoint:
     def input_dim(self) -> int:
         """Width of a frame's features: the vision encoder's, once per camera."""
         return int(self.vision.dim) * len(self.cameras)
+
+    def chain_aligner(self) -> tuple[DurationPrior, ChainAlignConfig]:
+        """The duration prior and alignment parameters for aligning to a task's chain of skills."""
+        doc = self.chain_alignment
+        if not doc.get("durations") or not doc.get("config"):
+            raise CheckpointError(
+                "This checkpoint has no chain-alignment prior (it was written before kisa-train fitted "
+                "one); retrain it, or annotate without align_to_task."
+            )
+        prior = DurationPrior(**doc["durations"])
+        if len(prior.log_mean) != len(self.library):
+            raise CheckpointError(
+                f"The chain-alignment prior covers {len(prior.log_mean)} skills but the library has "
+                f"{len(self.library)}; the config was edited."
+            )
+        return prior, ChainAlignConfig(**doc["config"])
 
     def build_module(self, device: str | torch.device = "cpu") -> TemporalModule:
         """The temporal module with the checkpoint's weights, in eval mode."""
@@ -332,6 +353,7 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
         step=int(doc.get("step", 0)),
         train=dict(doc.get("train", {})),
         peak_selection=dict(doc.get("peak_selection", {})),
+        chain_alignment=dict(doc.get("chain_alignment", {})),
         sha256=sha,
     )
     if with_optimizer:

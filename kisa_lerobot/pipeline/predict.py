@@ -4,8 +4,8 @@ Every method (KISA, FT-, UVD, KTS) runs on the same sampled frame embeddings and
 ``Segmentation`` whose keyframes are sampled positions. ``to_native`` maps it back: keyframe ``k``
 becomes native frame ``indices[k]`` (the last sampled position is the last native frame, so the last
 frame still closes the last segment) and the per-frame confidence is linearly interpolated between
-sampled frames. The peak-parameter search lives here too because it is the same computation: it must
-only ever be called on validation episodes.
+sampled frames. The peak-parameter and chain-alignment searches live here too because they are the
+same computation: they must only ever be called on validation episodes.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import torch.nn.functional as F
 
 from kisa_lerobot.data.annotation import EpisodeAnnotation
 from kisa_lerobot.metrics import aggregate, episode_metrics
+from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior, align_chain
 from kisa_lerobot.model.inference import PeakConfig, Segmentation, find_keyframes, segments_from_keyframes
 
 
@@ -147,6 +148,57 @@ def select_peak_config(
             "distances": list(search.distances),
             "prominences": list(search.prominences),
             "smoothings": list(search.smoothings),
+        },
+    }
+    return best, summary
+
+
+@dataclass
+class ChainSearchConfig:
+    """Grid of chain-alignment parameters tried on the validation split (see
+    ``kisa_lerobot.model.chain_alignment``)."""
+
+    temperatures: list[float] = field(default_factory=lambda: [0.03, 0.1, 0.3])
+    duration_weights: list[float] = field(default_factory=lambda: [0.0, 0.3, 1.0, 3.0])
+
+
+def truth_order(ep) -> list[int]:
+    """The skills of a labelled episode's ground-truth segments in order: what an instruction that
+    lists the episode's subtasks would name (unknown segments left out)."""
+    return [int(s.skill) for s in ep.truth.segments if s.skill >= 0]
+
+
+def select_chain_alignment(
+    sims: list[np.ndarray | None], episodes, prior: DurationPrior, search: ChainSearchConfig
+) -> tuple[ChainAlignConfig, dict]:
+    """The grid point with the best mean per-frame top-1 (then F1@100) on the given VALIDATION
+    episodes when each is aligned to its ground-truth order of skills. Returns the config and a
+    summary."""
+    if not episodes:
+        raise ValueError("Chain-alignment parameters are chosen on validation episodes; none were given.")
+    best, best_key, best_stats = None, None, None
+    for temp, weight in itertools.product(search.temperatures, search.duration_weights):
+        cfg = ChainAlignConfig(float(temp), float(weight))
+        rows = [
+            prediction_metrics(
+                to_native(align_chain(sim, truth_order(ep), ep.indices, prior, cfg), ep.indices, ep.length),
+                ep.truth,
+                with_skills=True,
+            )
+            for sim, ep in zip(sims, episodes, strict=True)
+        ]
+        stats = aggregate(rows)
+        key = (stats["top1"]["mean"], stats["f1_100"]["mean"])
+        if best_key is None or key > best_key:
+            best, best_key, best_stats = cfg, key, stats
+    summary = {
+        "criterion": "max mean top1 on validation, then f1_100",
+        "val_top1": best_stats["top1"]["mean"],
+        "val_f1_100": best_stats["f1_100"]["mean"],
+        "val_episodes": len(episodes),
+        "grid": {
+            "temperatures": list(search.temperatures),
+            "duration_weights": list(search.duration_weights),
         },
     }
     return best, summary

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.model.batch import EpisodeBatch
+from kisa_lerobot.model.chain_alignment import DurationPrior
 from kisa_lerobot.model.inference import PeakConfig
 from kisa_lerobot.model.losses import LossConfig, kisa_loss
 from kisa_lerobot.model.lr_schedule import LR_SCHEDULES, lr_factor
@@ -41,9 +42,11 @@ from kisa_lerobot.pipeline.checkpoint import (
 )
 from kisa_lerobot.pipeline.episodes import LabelledEpisode
 from kisa_lerobot.pipeline.predict import (
+    ChainSearchConfig,
     PeakSearchConfig,
     prediction_metrics,
     segment_from_similarity,
+    select_chain_alignment,
     select_peak_config,
     similarity_curves,
     to_native,
@@ -189,6 +192,13 @@ def train_kisa(
             ckpt.peak, ckpt.peak_selection = select_peak_config(
                 sims, val_eps, peak_search or PeakSearchConfig(), template.peak
             )
+            prior = DurationPrior.of_episodes(train_eps, len(template.library))
+            align, align_summary = select_chain_alignment(sims, val_eps, prior, ChainSearchConfig())
+            ckpt.chain_alignment = {
+                "config": align.to_dict(),
+                "durations": asdict(prior),
+                "selection": align_summary,
+            }
             module.train()
         return ckpt
 

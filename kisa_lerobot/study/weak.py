@@ -10,7 +10,9 @@ from the project's baselines on the same frozen frame features as KISA:
   the segment's mean similarity.
 
 So it differs from KISA exactly in what the paper credits KISA for: temporal context and the
-monotonic / history-aware training signal.
+monotonic / history-aware training signal. When the study aligns annotations to each demo's chain
+instruction, the weak annotator aligns its FT- similarities the same way (the same duration prior
+from the labelled set, its own parameters chosen on the labelled validation split).
 """
 
 from __future__ import annotations
@@ -25,6 +27,14 @@ from tqdm import tqdm
 from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
 from kisa_lerobot.baselines.uvd import UVDConfig, uvd_keyframes
 from kisa_lerobot.data.annotation import EpisodeAnnotation
+from kisa_lerobot.data.dataset_io import episode_task
+from kisa_lerobot.model.chain_alignment import (
+    DEFAULT_SEPARATOR,
+    ChainAlignConfig,
+    DurationPrior,
+    align_chain,
+    parse_chain,
+)
 from kisa_lerobot.model.inference import confidence_and_skills, segments_from_keyframes
 
 
@@ -47,6 +57,7 @@ class WeakAnnotator:
         self.text = torch.as_tensor(text_embeddings).float()
         self.library = library
         self.config = config
+        self.chain: tuple[DurationPrior, ChainAlignConfig] | None = None
 
     @classmethod
     def fit(
@@ -71,15 +82,45 @@ class WeakAnnotator:
         )
         return cls(aligner, text_embeddings, library, config)
 
+    def similarity(self, embeddings) -> np.ndarray:
+        """FT-'s cosines [T', S] of each frame to each skill text."""
+        _, sim = confidence_and_skills(self.aligner.embed(torch.as_tensor(embeddings).float()), self.text)
+        return sim
+
+    def fit_chain_alignment(self, prior_episodes, val_episodes) -> dict:
+        """Duration prior from ``prior_episodes`` (the labelled training set), alignment parameters
+        chosen on ``val_episodes``; enables ``task=`` in ``annotate_embeddings``. Returns the summary."""
+        from kisa_lerobot.pipeline.predict import ChainSearchConfig, select_chain_alignment
+
+        prior = DurationPrior.of_episodes(prior_episodes, len(self.library))
+        sims = [self.similarity(e.embeddings) for e in val_episodes]
+        config, summary = select_chain_alignment(sims, val_episodes, prior, ChainSearchConfig())
+        self.chain = (prior, config)
+        return {"config": config.to_dict(), **summary}
+
     def annotate_embeddings(
-        self, embeddings, indices: np.ndarray, length: int, episode_index: int
+        self,
+        embeddings,
+        indices: np.ndarray,
+        length: int,
+        episode_index: int,
+        task: str | None = None,
+        task_separator: str = DEFAULT_SEPARATOR,
     ) -> EpisodeAnnotation:
+        """UVD keyframes + FT- skills, or with ``task`` the FT- similarities aligned to the skills the
+        task names (``fit_chain_alignment`` first)."""
         from kisa_lerobot.pipeline.predict import to_native
 
         emb = torch.as_tensor(embeddings).float()
-        keyframes = uvd_keyframes(emb.numpy(), self.config.uvd)
-        _, sim = confidence_and_skills(self.aligner.embed(emb), self.text)
-        seg = segments_from_keyframes(keyframes, sim, emb.shape[0], tail=1)
+        sim = self.similarity(emb)
+        if task is None:
+            keyframes = uvd_keyframes(emb.numpy(), self.config.uvd)
+            seg = segments_from_keyframes(keyframes, sim, emb.shape[0], tail=1)
+        else:
+            if self.chain is None:
+                raise RuntimeError("Call fit_chain_alignment before annotating with a task.")
+            order = parse_chain(task, self.library.aliases(), task_separator)
+            seg = align_chain(sim, order, np.asarray(indices), *self.chain)
         return to_native(seg, np.asarray(indices), int(length)).to_annotation(episode_index)
 
     def annotate_dataset(
@@ -90,8 +131,10 @@ class WeakAnnotator:
         sampling,
         cache_dir: str | Path | None = None,
         progress=True,
+        align_to_task: bool = False,
     ) -> dict[int, EpisodeAnnotation]:
-        """One ``EpisodeAnnotation`` per episode of ``dataset`` (frames embedded through the cache)."""
+        """One ``EpisodeAnnotation`` per episode of ``dataset`` (frames embedded through the cache);
+        ``align_to_task``: aligned to each episode's task string."""
         from kisa_lerobot.encoders.cache import EmbeddingCache
         from kisa_lerobot.encoders.embed import embed_dataset_episodes
 
@@ -103,5 +146,6 @@ class WeakAnnotator:
             stream, total=total, desc="weak-annotate", unit="ep", disable=not progress
         ):
             length = int(dataset.meta.episodes[int(ep)]["length"])
-            out[int(ep)] = self.annotate_embeddings(emb, indices, length, int(ep))
+            task = episode_task(dataset, int(ep)) if align_to_task else None
+            out[int(ep)] = self.annotate_embeddings(emb, indices, length, int(ep), task)
         return out

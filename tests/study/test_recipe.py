@@ -7,6 +7,9 @@ import json
 
 from study_helpers import run_recipe
 
+from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
+from kisa_lerobot.model.chain_alignment import parse_chain
+
 METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
 
 
@@ -60,6 +63,15 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
         assert "skill_index" in features and "language_persistent" not in features, variant
     skills = json.loads((root / "policy_data/kisa/data/meta/skills.json").read_text())
     assert "kisa" in json.dumps(skills)  # provenance of the KISA-annotated copy
+    # the presets align both annotators to each demo's chain instruction: its skills, in its order
+    library = read_skill_library(root / "policy_data/ground_truth/data")
+    demos = open_dataset(root=root / "demos/policy/data/train")
+    for variant in ("kisa", "weak"):
+        labels = read_annotations(open_dataset(root=root / "policy_data" / variant / "data"))
+        for e, ann in labels.items():
+            order = parse_chain(demos.meta.episodes[e]["tasks"][0], library.aliases())
+            assert [s.skill for s in ann.segments] == order, (variant, e)
+    assert "instruction order + durations only, no vision" in md
 
     # all evaluations on the same chains and env seeds
     evals = [json.loads((root / "eval" / m / "seed0" / "result.json").read_text()) for m in METHODS]
