@@ -13,7 +13,9 @@ outputs and a ``.done`` marker last; a rerun skips finished stages and refuses t
   b. kisa: KISA trained on the labelled set (``kisa_lerobot.pipeline.training.run_training``);
   c. policy_data/{ground_truth,kisa,weak}: state-only copies of the policy demos whose skill
      columns come from the oracle (upper bound), from KISA, and from the weak annotator
-     (UVD keyframes + FT- segment skills, ``kisa_lerobot.study.weak``);
+     (``kisa_lerobot.study.weak``: FT- similarities; UVD keyframes without ``--align_to_task``).
+     Every preset aligns both annotators to each demo's chain instruction (``--align_to_task``):
+     the instruction names the segments and their order, the annotator places the boundaries;
   d. policies/<method>/seed<k>: LCBC, LISA (vq), LISA+weak, LISA+KISA, LISA+GT with ``lerobot-train``;
   e. eval/<method>/seed<k>: all on the same chains and env seeds, CALVIN protocol (5-chains);
   f. results: results.md (Table-4 style, mean ± std over seeds), results.csv, results.png.
@@ -37,11 +39,11 @@ state-only history (``--policy.action_history=false``): with 40 demos a decision
 sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
 0.15, mean action 0.23; state-only 0.10 both ways).
 
-Runtime. ``--preset quick`` measured 12 min 33 s from a fresh clone here (2 cores, nothing else
-running): demos 129 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 43 s,
-annotation 30 s, 15 lerobot-train runs of 600 x 64 samples 401 s (2 at a time; each waits ~15 s once
+Runtime. ``--preset quick`` measured 10 min 57 s from a fresh clone here (2 cores, nothing else
+running): demos 120 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 36 s,
+annotation 27 s, 15 lerobot-train runs of 600 x 64 samples 355 s (2 at a time; each waits ~15 s once
 for the whole-dataset shuffle buffer to fill, later passes reuse its frames), 15 evaluations of 12
-chains 141 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's
+chains 110 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's
 8 articulated tasks (``--task_set``): with tens of demos over all 34 tasks no method completed a
 subtask. What limits them (measured): the low level's training budget — handed the true current
 skill, LISA's low level trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400
@@ -49,10 +51,11 @@ skill, LISA's low level trained on the quick data scored 0.25 / 0.79 / 2.38 aver
 14 min 58 s); the high level — its first skill of an unseen chain
 (``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading tokens, 0.54 reading
 clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small presets read clauses
-(``--lisa_instruction_view``); and KISA's labels (top-1 0.35 at the quick size). At the quick size
-LISA+GT completes a first subtask in 25 % of the chains, LISA+KISA in 1 of 36; 5x larger (200 policy
-demos x 2000 steps, README) the average lengths are LCBC 0.18, LISA 0.07, LISA+weak 0.18, LISA+KISA
-0.25, LISA+GT 0.96.
+(``--lisa_instruction_view``). Quick, aligned: LCBC 0.03, LISA 0.03, LISA+weak 0.19, LISA+KISA 0.17,
+LISA+GT 0.25 (KISA labels top-1 0.93; instruction-only labels 0.89 and LISA on them 0.19); 5x larger
+(120 labelled, 200 policy demos x 2000 steps, README): LCBC 0.18, LISA 0.07, LISA+weak 1.03,
+LISA+KISA 1.25, LISA+GT 0.96. Without the alignment (the paper's setting) KISA's labels reach top-1
+0.35 / 0.59 and LISA+KISA 0.03 / 0.25.
 ``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
 - demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
   ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
@@ -765,7 +768,10 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
     conf = {"eval_files": {m: {str(s): [str(p), _sha256(p)] for s, p in v.items()} for m, v in files.items()}}
 
     def work():
-        summaries = summarise_methods(files, METHOD_LABELS)
+        labels = dict(METHOD_LABELS)
+        if r.align_to_task:
+            labels["lisa_weak"] = "LISA+weak (FT-, aligned)"
+        summaries = summarise_methods(files, labels)
         quality = {k: v.get("quality") for k, v in data.items() if v.get("quality")}
         if data.get("kisa", {}).get("quality_instruction_only"):
             quality["instruction order + durations only, no vision"] = data["kisa"][
@@ -777,6 +783,11 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
             f"({r.instruction_mode} instructions), env seed {r.eval_seed}; mean ± sample std over "
             f"{r.policy_seeds} policy seed(s).",
         ]
+        if r.align_to_task:
+            notes.append(
+                "KISA and the weak annotator aligned to each demo's chain instruction (--align_to_task): "
+                "the instruction names the segments and their order, the annotator places the boundaries."
+            )
         for k, q in quality.items():
             notes.append(
                 f"annotation quality of `{k}` on the policy demos: F1@100 {q.get('f1_100', float('nan')):.3f}, "

@@ -6,7 +6,10 @@ is scored, so the 100-frame-protocol and native figures are computed from one pr
 methods (KISA, its ablations, FT-) are trained once per seed on the training split and choose their
 peak parameters on the validation split; the test split is only ever scored. Each method's figure is
 the mean over test episodes per seed, reported as mean ± std over seeds (UVD and KTS are
-deterministic: one run).
+deterministic: one run). Where every test episode's task is a chain of library skills (Playtable's
+demos), a second table gives KISA aligned to that chain (``kisa-annotate --align_to_task``) beside
+the instruction-only reference (the same alignment from the training episodes' durations alone): a
+different, easier problem, since the number and order of the segments are given.
 
 Outputs in ``output_dir``: ``table.md`` (both tables), ``table.csv`` (one row per method: mean and
 std of every metric), ``results.json`` (per seed and per episode), ``checkpoints/`` (one KISA
@@ -34,6 +37,13 @@ from kisa_lerobot.baselines.raw_similarity import raw_similarity_segment
 from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.metrics import aggregate
+from kisa_lerobot.model.chain_alignment import (
+    ChainAlignConfig,
+    DurationPrior,
+    TaskNotInLibraryError,
+    align_chain,
+    parse_chain,
+)
 from kisa_lerobot.pipeline.checkpoint import check_library
 from kisa_lerobot.pipeline.predict import (
     prediction_metrics,
@@ -88,13 +98,17 @@ class EvalConfig:
     uvd: UVDConfig = field(default_factory=UVDConfig)
     kts: KTSConfig = field(default_factory=KTSConfig)
     max_plots: int = 4
+    # also score the chain alignment to each test episode's task (when every task parses as a chain of
+    # library skills joined by task_separator)
+    task_aligned: bool = True
+    task_separator: str = ", then "
     overwrite: bool = False
 
 
 @dataclass
 class MethodResult:
     name: str
-    group: str  # "table1" or "ablation"
+    group: str  # "table1", "ablation" or "aligned"
     per_seed: list[dict[str, float]] = field(default_factory=list)  # mean over episodes, per seed
     per_episode: list[list[dict[str, float]]] = field(default_factory=list)
     note: str = ""
@@ -162,8 +176,11 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     if not test:
         raise ValueError(f"No usable labelled episode in the test split {cfg.test_root}.")
     text = data.text_embeddings
+    orders = _chain_orders(test_ds, test, data.library, cfg.task_separator) if cfg.task_aligned else None
 
     results: dict[str, MethodResult] = {}
+    if orders is not None:
+        results["kisa_aligned"] = MethodResult("KISA aligned to the task's chain", "aligned")
     plot_payload = None
     variants = ["kisa", *cfg.ablations]
     for variant in variants:
@@ -193,6 +210,15 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
             rows = _episode_rows(preds, test, with_skills=True)
             res.per_episode.append(rows)
             res.per_seed.append(_mean_row(rows))
+            if variant == "kisa" and orders is not None:
+                prior, align = trained.checkpoint.chain_aligner()
+                aligned_preds = [
+                    to_native(align_chain(s, o, e.indices, prior, align), e.indices, e.length)
+                    for s, o, e in zip(sims, orders, test, strict=True)
+                ]
+                rows = _episode_rows(aligned_preds, test, with_skills=True)
+                results["kisa_aligned"].per_episode.append(rows)
+                results["kisa_aligned"].per_seed.append(_mean_row(rows))
             if variant == "kisa" and plot_payload is None:
                 plot_payload = (sims, preds, trained.checkpoint.peak)
 
@@ -229,6 +255,25 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         rows = _episode_rows(preds, test, with_skills=False)
         results[key] = MethodResult(
             label, "table1", [_mean_row(rows)], [rows], note="deterministic; names no skills"
+        )
+
+    if orders is not None:  # the durations alone: deterministic given the training split
+        prior = DurationPrior.of_episodes(data.train, len(data.library))
+        preds = [
+            to_native(
+                align_chain(None, o, e.indices, prior, ChainAlignConfig(), len(data.library)),
+                e.indices,
+                e.length,
+            )
+            for o, e in zip(orders, test, strict=True)
+        ]
+        rows = _episode_rows(preds, test, with_skills=True)
+        results["instruction_only"] = MethodResult(
+            "Instruction order + durations, no vision",
+            "aligned",
+            [_mean_row(rows)],
+            [rows],
+            note="deterministic; segment lengths from the training split's per-skill durations",
         )
 
     # raw backbone similarity: only with an aligned image-text backbone
@@ -293,6 +338,19 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     return {"output_dir": out, "results": results, "plots": plots, "meta": meta}
 
 
+def _chain_orders(test_ds, test, library, separator: str) -> list[list[int]] | None:
+    """Per test episode, the skills its task names in order; None when any task is not such a chain."""
+    from kisa_lerobot.data.dataset_io import episode_task
+
+    try:
+        return [
+            parse_chain(episode_task(test_ds, e.episode_index), library.aliases(), separator) for e in test
+        ]
+    except (TaskNotInLibraryError, ValueError) as err:
+        log.info("No task-aligned table: %s", err)
+        return None
+
+
 def _json_default(x):
     if isinstance(x, float) and not math.isfinite(x):
         return None
@@ -327,6 +385,7 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
 
     t1 = [results[k] for k in ("kisa", "ft", "uvd", "kts", "raw") if k in results]
     abl = [results["kisa"]] + [r for r in results.values() if r.group == "ablation"]
+    aligned = [r for r in results.values() if r.group == "aligned"]
     lines = [
         "# KISA keyframe and skill annotation — evaluation",
         "",
@@ -345,6 +404,20 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
         sep,
         *[line(r) for r in t1],
         "",
+        *(
+            [
+                "## Given each episode's chain of skills (`kisa-annotate --align_to_task`)",
+                "",
+                "The task names the segments and their order; only the boundaries are placed.",
+                "",
+                header,
+                sep,
+                *[line(r) for r in aligned],
+                "",
+            ]
+            if aligned
+            else []
+        ),
         "## Table 3 — ablation (each a separate training configuration)",
         "",
         header,

@@ -55,7 +55,17 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
         assert label in md
     with open(tmp_path / "eval" / "table.csv") as fh:
         rows = {r["method"]: r for r in csv.DictReader(fh)}
-    assert len(rows) == 8
+    assert len(rows) == 10
+    # the synthetic tasks are chains of library skills: KISA aligned to them and the durations alone
+    assert "## Given each episode's chain of skills" in md
+    aligned, instr = (
+        rows["KISA aligned to the task's chain"],
+        rows["Instruction order + durations, no vision"],
+    )
+    assert aligned["group"] == instr["group"] == "aligned"
+    assert aligned["runs"] == "2" and instr["runs"] == "1"
+    for r in (aligned, instr):  # the task gives the number of segments: no number error
+        assert float(r["number_error_mean"]) == 0.0 and 0.0 <= float(r["top1_mean"]) <= 1.0
     kisa = rows["KISA"]
     assert kisa["runs"] == "2" and 0.0 <= float(kisa["f1_100_mean"]) <= 1.0 and float(kisa["top1_std"]) >= 0.0
     assert rows["UVD"]["top1_mean"] == "n/a" and rows["UVD"]["runs"] == "1"
