@@ -218,3 +218,22 @@ def test_skill_library_of_a_task_set():
     assert skill_index_of_task("close_drawer", task_set("articulated")) == 3
     assert skill_index_of_task("close_drawer") == SKILLS.index("close_drawer")
     assert skill_library() == skill_library(task_set("all"))
+
+
+def test_a_chain_instruction_names_the_library_skills_of_its_tasks():
+    """Every task's instruction is a phrasing of its skill, so --align_to_task can read any chain."""
+    from kisa_lerobot.model.chain_alignment import parse_chain
+    from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library, task_set
+
+    for name in ("all", "articulated"):
+        tasks = task_set(name)
+        lib = skill_library(tasks)
+        _, chain = C.sample_chain(np.random.default_rng(3), 5, tasks=list(tasks))
+        assert parse_chain(C.chain_instruction(chain), lib.aliases()) == [
+            skill_index_of_task(t, tasks) for t in chain
+        ]
+        for s in lib.skills:  # the skill's own phrase stays first: it is what the text encoders embed
+            assert s.text == s.instructions[0]
+    lift = skill_library().skills[skill_library().index("lift_block_from_drawer")]
+    assert lift.text == "lift the block from the drawer"
+    assert TASKS["lift_pink_block_drawer"].instruction in lift.instructions

@@ -235,10 +235,18 @@ def skills_of(tasks: tuple[str, ...] | None = None) -> tuple[str, ...]:
 
 def skill_library(tasks: tuple[str, ...] | None = None):
     """The skills of `tasks` (default: the paper's 20) as a `SkillLibrary`, in SKILLS order, so a
-    dataset's skill_index is stable for a given task set."""
+    dataset's skill_index is stable for a given task set. Each skill's first instruction is its own
+    (the text encoders embed it); the instructions of its tasks follow ("pick up the red block from
+    the drawer" for lift_block_from_drawer), so a chain instruction of tasks names library skills
+    (`kisa-annotate --align_to_task`)."""
     from kisa_lerobot.data.skill_library import Skill, SkillLibrary
 
-    return SkillLibrary(tuple(Skill(name, (SKILL_INSTRUCTIONS[name],)) for name in skills_of(tasks)))
+    names = tuple(TASKS) if tasks is None else tasks
+    phrases = {name: [SKILL_INSTRUCTIONS[name]] for name in skills_of(tasks)}
+    for t in (get_task(n) for n in names):
+        if t.instruction not in phrases[t.skill]:
+            phrases[t.skill].append(t.instruction)
+    return SkillLibrary(tuple(Skill(name, tuple(p)) for name, p in phrases.items()))
 
 
 def skill_index_of_task(name: str, tasks: tuple[str, ...] | None = None) -> int:
