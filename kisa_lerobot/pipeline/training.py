@@ -425,4 +425,15 @@ def summarize(result: TrainResult) -> str:
         f"{last.get('val_loss', float('nan')):.4f}, val F1@100 {last.get('val_f1_100', float('nan')):.3f}; "
         f"peaks chosen on validation: distance={peak.distance}, prominence={peak.prominence}, "
         f"smoothing={peak.smoothing} (val F1@100 {result.checkpoint.peak_selection.get('val_f1_100', np.nan):.3f})"
+        + _chain_summary(result.checkpoint.chain_alignment)
+    )
+
+
+def _chain_summary(doc: dict) -> str:
+    if not doc:
+        return ""
+    cfg, sel = doc["config"], doc["selection"]
+    return (
+        f"; chain alignment (--align_to_task) chosen on validation: temperature={cfg['temperature']}, "
+        f"duration_weight={cfg['duration_weight']} (val top-1 {sel['val_top1']:.3f})"
     )

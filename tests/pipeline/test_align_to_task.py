@@ -17,6 +17,7 @@ from kisa_lerobot.model.chain_alignment import (
     parse_chain,
 )
 from kisa_lerobot.pipeline.checkpoint import CheckpointError, load_checkpoint
+from kisa_lerobot.pipeline.training import summarize
 
 
 def _annotate(ckpt_dir, source, out, **kw):
@@ -50,6 +51,7 @@ def test_training_stores_a_duration_prior_and_parameters_chosen_on_validation(tr
     assert config.duration_weight in selection["grid"]["duration_weights"]
     assert selection["val_episodes"] == result.checkpoint.train["val_episodes"]
     assert 0.0 <= selection["val_top1"] <= 1.0
+    assert f"temperature={config.temperature}, duration_weight={config.duration_weight}" in summarize(result)
 
 
 def test_aligned_segments_name_the_task_s_skills_in_order(trained, labelled, tmp_path):
