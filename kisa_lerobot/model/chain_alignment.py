@@ -141,9 +141,7 @@ def align_chain(
     best = np.full((k_total + 1, n + 1), -np.inf)
     best[0, 0] = 0.0
     start = np.zeros((k_total + 1, n + 1), dtype=np.int64)
-    native_end = (
-        indices  # a segment of sampled frames a..b-1 covers native frames indices[a-1]+1 .. indices[b-1]
-    )
+    # a segment of sampled frames a..b-1 covers native frames native_before[a] + 1 .. indices[b - 1]
     native_before = np.concatenate([[-1], indices[:-1]])
     for k in range(1, k_total + 1):
         skill = order[k - 1]
@@ -152,7 +150,7 @@ def align_chain(
             score = best[k - 1, a] + cum[b, skill] - cum[a, skill]
             if config.duration_weight > 0:
                 score = score + config.duration_weight * prior.log_prob(
-                    skill, native_end[b - 1] - native_before[a]
+                    skill, indices[b - 1] - native_before[a]
                 )
             j = int(np.argmax(score))
             best[k, b], start[k, b] = score[j], a[j]

@@ -7,8 +7,8 @@
 Per episode: sample frames as in training -> frozen vision encoder -> ONE causal forward pass of the
 temporal module -> cosine to the stored skill-text embeddings -> peaks of the confidence -> one skill
 per segment -> mapped back to native frames. Given the episode's task and ``align_to_task``, the
-segments instead follow the skills the task names, in order (``kisa_lerobot.model.chain_alignment``). The text encoder is never loaded: the checkpoint carries
-the library's text embeddings. A dataset is streamed episode by episode (only the small per-frame
+segments instead follow the skills the task names, in order (``kisa_lerobot.model.chain_alignment``).
+The text encoder is never loaded: the checkpoint carries the library's text embeddings. A dataset is streamed episode by episode (only the small per-frame
 annotation arrays are kept), validated completely, and only then written through the atomic writer,
 so a bad episode leaves nothing half-written.
 """
@@ -147,6 +147,13 @@ class KisaAnnotator:
                 "checkpoint's."
             )
 
+    def _task_order(self, task: str, separator: str, episode: str) -> list[int]:
+        """The library skills ``task`` chains, in order; the error names ``episode``."""
+        try:
+            return parse_chain(task, self.library.aliases(), separator)
+        except TaskNotInLibraryError as e:
+            raise TaskNotInLibraryError(f"{episode}: {e}") from None
+
     # ---- one episode -------------------------------------------------------------------------------
     def annotate_embeddings(
         self,
@@ -161,12 +168,8 @@ class KisaAnnotator:
         episode (as produced by the checkpoint's ``FrameSampling``). With ``task`` (a chain of library
         skills joined by ``task_separator``), the segments are those skills in that order, placed by
         the chain alignment instead of the confidence peaks."""
-        order = None
-        if task is not None:
-            try:
-                order = parse_chain(task, self.library.aliases(), task_separator)
-            except TaskNotInLibraryError as e:
-                raise TaskNotInLibraryError(f"{episode}: {e}") from None
+        order = None if task is None else self._task_order(task, task_separator, episode)
+        if order is not None:
             prior, align = self.checkpoint.chain_aligner()
         if length < 2 or len(indices) < 2:
             raise EpisodeTooShortError(
@@ -290,10 +293,7 @@ class KisaAnnotator:
         if align_to_task:  # every task checked before any decoding
             self.checkpoint.chain_aligner()
             for e, task in tasks.items():
-                try:
-                    parse_chain(task, self.library.aliases(), task_separator)
-                except TaskNotInLibraryError as err:
-                    raise TaskNotInLibraryError(f"Episode {e} of {dataset.repo_id}: {err}") from None
+                self._task_order(task, task_separator, f"Episode {e} of {dataset.repo_id}")
         times = times if times is not None else PhaseTimes()
         encoder = TimedVisionEncoder(self.vision_encoder, times)
         cache = EmbeddingCache(cache_dir) if cache_dir else None

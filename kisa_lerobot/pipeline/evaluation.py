@@ -37,13 +37,7 @@ from kisa_lerobot.baselines.raw_similarity import raw_similarity_segment
 from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.metrics import aggregate
-from kisa_lerobot.model.chain_alignment import (
-    ChainAlignConfig,
-    DurationPrior,
-    TaskNotInLibraryError,
-    align_chain,
-    parse_chain,
-)
+from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior, align_chain, parse_chain
 from kisa_lerobot.pipeline.checkpoint import check_library
 from kisa_lerobot.pipeline.predict import (
     prediction_metrics,
@@ -346,8 +340,8 @@ def _chain_orders(test_ds, test, library, separator: str) -> list[list[int]] | N
         return [
             parse_chain(episode_task(test_ds, e.episode_index), library.aliases(), separator) for e in test
         ]
-    except (TaskNotInLibraryError, ValueError) as err:
-        log.info("No task-aligned table: %s", err)
+    except ValueError as err:  # a clause that is no library skill, or several tasks in an episode
+        log.warning("No task-aligned table: %s", err)
         return None
 
 

@@ -169,7 +169,7 @@ def truth_order(ep) -> list[int]:
 
 
 def select_chain_alignment(
-    sims: list[np.ndarray | None], episodes, prior: DurationPrior, search: ChainSearchConfig
+    sims: list[np.ndarray], episodes, prior: DurationPrior, search: ChainSearchConfig
 ) -> tuple[ChainAlignConfig, dict]:
     """The grid point with the best mean per-frame top-1 (then F1@100) on the given VALIDATION
     episodes when each is aligned to its ground-truth order of skills. Returns the config and a
