@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 
 from kisa_lerobot.annotate import AnnotateConfig, run
-from kisa_lerobot.data import open_dataset, read_annotations, read_skills_metadata
+from kisa_lerobot.data import iter_episodes, open_dataset, read_annotations, read_skills_metadata
 from kisa_lerobot.model.chain_alignment import (
     ChainAlignConfig,
     DurationPrior,
     TaskNotInLibraryError,
     parse_chain,
 )
+from kisa_lerobot.pipeline.annotator import KisaAnnotator
 from kisa_lerobot.pipeline.checkpoint import CheckpointError, load_checkpoint
 from kisa_lerobot.pipeline.training import summarize
 
@@ -67,6 +68,12 @@ def test_aligned_segments_name_the_task_s_skills_in_order(trained, labelled, tmp
         assert [s.skill for s in ann.segments] == [s.skill for s in truth[e].segments]
     # knowing the order leaves only the boundaries to place: better labels than the peaks' on this data
     assert _top1(aligned, truth) > _top1(peaks, truth)
+    # the quick-usage API aligns the decoded frames of an episode the same way
+    annotator = KisaAnnotator.from_pretrained(ckpt_dir, device="cpu")
+    ep1 = next(iter_episodes(source, "observation.images.top", episodes=[1]))
+    video = annotator.annotate_video(ep1.frames, task=source.meta.episodes[1]["tasks"][0])
+    assert np.array_equal(video.keyframes, aligned[1].keyframes)
+    assert np.array_equal(video.frame_skills, aligned[1].skill_index)
     params = read_skills_metadata(out.root)["provenance"]["parameters"]
     assert params["align_to_task"] is True
     assert params["chain_alignment"] == result.checkpoint.chain_alignment["config"]
