@@ -81,7 +81,8 @@ class DurationPrior:
         return cls.fit(lengths, num_skills)
 
     def log_prob(self, skill: int, lengths: np.ndarray) -> np.ndarray:
-        """Log-normal log-density (up to a constant shared by all skills of equal std) of ``lengths``."""
+        """Normal log-density of ``log(lengths)`` under the skill's fit, up to the constant
+        -log(2 pi) / 2 (the same for every segment, so it never changes which split wins)."""
         z = (np.log(np.maximum(lengths, 1)) - self.log_mean[skill]) / self.log_std[skill]
         return -0.5 * z**2 - np.log(self.log_std[skill])
 
