@@ -13,6 +13,13 @@ with causal attention the prefix's keys and values are exactly those of the main
 appended frames need computing (``extend``). That is the same function as re-encoding the whole
 spliced sequence (a test checks it), at a fraction of the cost.
 
+``motion=True`` feeds each frame's change since the previous sampled frame, ``x_i - x_{i-1}``,
+beside ``x_i`` (0 at the first frame; an appended frame's change is taken from the prefix's last
+frame, so ``extend`` stays exact). A skill is a change of the scene, and frozen features of
+consecutive frames differ by little: handing the module the difference lets it see motion without
+having to learn to subtract through attention from a few hundred demonstrations. It is not in the
+paper; on Playtable it halved the keyframe number error (README, "KISA").
+
 The ``temporal=False`` variant is a per-frame MLP with the same input and output, used for the paper's
 "w/o temporal module" ablation (Table 3).
 """
@@ -47,6 +54,8 @@ class TemporalConfig:
     dropout: float = 0.1
     ff_mult: int = 4
     temporal: bool = True
+    # also feed each frame's change since the previous frame, x_i - x_{i-1} (0 at the first frame)
+    motion: bool = False
     # Period base of the sinusoidal positional encoding (Vaswani et al.); positions are frame indices.
     max_period: float = 10000.0
 
@@ -168,10 +177,12 @@ class CausalBlock(nn.Module):
 
 @dataclass
 class PrefixCache:
-    """Per-layer keys and values of a full forward pass: ``keys[l]`` / ``values[l]`` [B, H, T, d]."""
+    """Per-layer keys and values of a full forward pass: ``keys[l]`` / ``values[l]`` [B, H, T, d],
+    and its input frames [B, T, Dv] (the motion input of an appended frame needs the one before)."""
 
     keys: list[Tensor]
     values: list[Tensor]
+    inputs: Tensor | None = None
 
 
 class TemporalModule(nn.Module):
@@ -186,8 +197,9 @@ class TemporalModule(nn.Module):
         super().__init__()
         self.config = config
         c = config
-        self.input_norm = nn.LayerNorm(c.input_dim)
-        self.input_proj = nn.Linear(c.input_dim, c.width)
+        features = 2 * c.input_dim if c.motion else c.input_dim
+        self.input_norm = nn.LayerNorm(features)
+        self.input_proj = nn.Linear(features, c.width)
         if c.temporal:
             self.blocks = nn.ModuleList(
                 CausalBlock(c.width, c.num_heads, c.ff_mult, c.dropout) for _ in range(c.num_layers)
@@ -206,7 +218,11 @@ class TemporalModule(nn.Module):
                 "check that the checkpoint matches the vision encoder."
             )
 
-    def _embed(self, x: Tensor, positions: Tensor) -> Tensor:
+    def _embed(self, x: Tensor, positions: Tensor, before: Tensor | None = None) -> Tensor:
+        """``before`` [B, Dv]: the frame preceding ``x[:, 0]`` (None: ``x`` starts the episode)."""
+        if self.config.motion:
+            first = x[:, :1] if before is None else before[:, None]
+            x = torch.cat([x, x - torch.cat([first, x[:, :-1]], dim=1)], dim=-1)
         h = self.input_proj(self.input_norm(x))
         if self.mlp is not None:
             return self.mlp(h)
@@ -222,7 +238,7 @@ class TemporalModule(nn.Module):
         if padding_mask is not None:
             check_padding_mask(padding_mask, batch, length)
         h = self._embed(x, torch.arange(length, device=x.device)[None])
-        cache = PrefixCache([], [])
+        cache = PrefixCache([], [], x)
         for block in self.blocks:
             h, k, v = block(h)
             cache.keys.append(k)
@@ -240,7 +256,11 @@ class TemporalModule(nn.Module):
         self._check_input(x_new)
         n = x_new.shape[1]
         positions = prefix_lengths[:, None] + torch.arange(n, device=x_new.device)[None]
-        h = self._embed(x_new, positions)
+        before = None
+        if self.config.motion:
+            last = (prefix_lengths - 1).clamp(min=0)
+            before = torch.where((prefix_lengths > 0)[:, None], cache.inputs[rows, last], x_new[:, 0])
+        h = self._embed(x_new, positions, before)
         if self.blocks:
             total = cache.keys[0].shape[2]
             past_valid = torch.arange(total, device=x_new.device)[None] < prefix_lengths[:, None]

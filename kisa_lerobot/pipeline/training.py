@@ -293,6 +293,7 @@ class TrainConfig:
     width: int = 256
     dropout: float = 0.1
     temporal: bool = True  # False = the "w/o temporal module" ablation (per-frame MLP)
+    motion: bool = False  # also feed x_i - x_{i-1} to the temporal module
     loss: LossConfig = field(default_factory=LossConfig)
     peak: PeakConfig = field(default_factory=PeakConfig)
     peak_search: PeakSearchConfig = field(default_factory=PeakSearchConfig)
@@ -316,6 +317,7 @@ def make_template(
         width=cfg.width,
         dropout=cfg.dropout,
         temporal=cfg.temporal,
+        motion=cfg.motion,
     )
     return KisaCheckpoint(
         vision=EncoderSpec.of_vision(cfg.vision_encoder, vision_encoder, cfg.vision_weights),

@@ -6,14 +6,17 @@ import torch
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 
 
-def _module(temporal: bool = True, seed: int = 0) -> TemporalModule:
+def _module(temporal: bool = True, seed: int = 0, motion: bool = False) -> TemporalModule:
     torch.manual_seed(seed)
-    cfg = TemporalConfig(input_dim=24, text_dim=16, num_layers=2, num_heads=4, width=32, temporal=temporal)
+    cfg = TemporalConfig(
+        input_dim=24, text_dim=16, num_layers=2, num_heads=4, width=32, temporal=temporal, motion=motion
+    )
     return TemporalModule(cfg).eval()
 
 
-def test_future_frames_do_not_change_earlier_outputs_bitwise():
-    m = _module()
+@pytest.mark.parametrize("motion", [False, True])
+def test_future_frames_do_not_change_earlier_outputs_bitwise(motion):
+    m = _module(motion=motion)
     g = torch.Generator().manual_seed(1)
     x = torch.randn(3, 40, 24, generator=g)
     cut = 17
@@ -86,8 +89,10 @@ def test_bad_inputs_raise_clear_errors():
     assert (paper.num_layers, paper.num_heads, paper.width) == (6, 8, 1024)
 
 
-def test_extend_equals_forward_on_the_spliced_sequence():
-    m = _module()
+@pytest.mark.parametrize("motion", [False, True])
+def test_extend_equals_forward_on_the_spliced_sequence(motion):
+    """With ``motion`` the first appended frame's change is taken from the prefix's last frame."""
+    m = _module(motion=motion)
     g = torch.Generator().manual_seed(6)
     x = torch.randn(3, 20, 24, generator=g)
     new = torch.randn(3, 4, 24, generator=g)

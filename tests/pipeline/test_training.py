@@ -91,3 +91,29 @@ def test_cosine_lr_decays_over_the_run_and_a_resumed_run_continues_the_curve(
         run_training(
             replace(config(2, "d"), loop=replace(config(2).loop, lr_schedule="linear")), vision, text
         )
+
+
+def test_motion_input_trains_and_round_trips(labelled, vision, text, tmp_path):
+    """``motion=true`` (x_i - x_{i-1} fed beside x_i) is recorded in the checkpoint and rebuilt."""
+    cfg = small_train_config(labelled[3], tmp_path / "m", tmp_path / "cache", steps=8, motion=True)
+    result = run_training(cfg, vision, text)
+    loaded = load_checkpoint(tmp_path / "m")
+    assert loaded.temporal.motion and loaded.temporal.input_dim == 1280
+    assert result.module.input_proj.in_features == 2 * 1280
+    x = torch.randn(1, 19, loaded.temporal.input_dim, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        assert torch.equal(loaded.build_module()(x), result.module.eval()(x))
+
+
+def test_a_checkpoint_written_before_motion_existed_loads_without_it(trained, tmp_path):
+    ckpt_dir, result, _ = trained
+    old = tmp_path / "old"
+    shutil.copytree(ckpt_dir, old)
+    doc = json.loads((old / CONFIG_FILE).read_text())
+    del doc["temporal"]["motion"]
+    (old / CONFIG_FILE).write_text(json.dumps(doc))
+    loaded = load_checkpoint(old)
+    assert not loaded.temporal.motion
+    x = torch.randn(1, 11, loaded.temporal.input_dim, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        assert torch.equal(loaded.build_module()(x), result.module.eval()(x))
