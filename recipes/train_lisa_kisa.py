@@ -117,6 +117,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_heads=2,
         kisa_image_size=64,
         kisa_num_frames=30,
+        kisa_motion=False,
         kisa_camera_key="observation.images.static",
         align_to_task=True,
         weak_ft_steps=20,
@@ -157,6 +158,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_heads=4,
         kisa_image_size=64,
         kisa_num_frames=50,
+        kisa_motion=False,
         kisa_camera_key="observation.images.static",
         align_to_task=True,
         weak_ft_steps=300,
@@ -197,6 +199,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_heads=4,
         kisa_image_size=112,
         kisa_num_frames=100,
+        kisa_motion=False,
         kisa_camera_key="observation.images.static",
         align_to_task=True,
         weak_ft_steps=2000,
@@ -271,6 +274,12 @@ class StudyConfig:
     kisa_heads: int | None = None
     kisa_image_size: int | None = None
     kisa_num_frames: int | None = None
+    kisa_motion: bool | None = None
+    """KISA's temporal module also reads each frame's change since the previous one (kisa-train
+    --motion; off in every preset, as in the paper). Measured on the quick preset's data (one KISA
+    run each): aligned labels on the policy demos F1@100 0.68 -> 0.82, top-1 0.93 -> 0.95 (library-wide
+    on the labelled val demos 0.47 -> 0.56), LISA+KISA 0.17 +- 0.08 -> 0.11 +- 0.13 average length,
+    i.e. no gain for the policy at this budget, where even LISA+GT reaches only 0.25."""
     kisa_camera_key: str | None = None
     """The camera(s) KISA and the weak annotator watch; several joined with '+', e.g.
     "observation.images.static+observation.images.gripper" (the demos then also render the gripper
@@ -429,6 +438,7 @@ def _train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
         num_layers=r.kisa_layers,
         num_heads=r.kisa_heads,
         width=r.kisa_width,
+        motion=r.kisa_motion,
         peak_search=PeakSearchConfig(criterion=r.kisa_peak_criterion),
         loop=LoopConfig(
             steps=steps,

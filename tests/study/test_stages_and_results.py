@@ -120,7 +120,7 @@ def test_streaming_and_learning_rate_flags(tmp_path):
         cmd("lcbc", streaming=True)
 
 
-def test_kisa_camera_key_reaches_the_demos_and_kisa(tmp_path, monkeypatch):
+def test_kisa_camera_key_and_motion_reach_the_demos_and_kisa(tmp_path, monkeypatch):
     import importlib.util
     import sys
 
@@ -132,8 +132,9 @@ def test_kisa_camera_key_reaches_the_demos_and_kisa(tmp_path, monkeypatch):
     spec.loader.exec_module(recipe)
     both = "observation.images.static+observation.images.gripper"
     demos = {"labelled_train": tmp_path / "t", "labelled_test": tmp_path / "v"}
-    for camera_key, gripper in ((None, False), (both, True)):
-        r = recipe.resolve(recipe.StudyConfig(preset="ci", kisa_camera_key=camera_key))
+    for camera_key, gripper, motion in ((None, False, None), (both, True, True)):
+        r = recipe.resolve(recipe.StudyConfig(preset="ci", kisa_camera_key=camera_key, kisa_motion=motion))
         assert recipe._demo_config(r, "labelled", tmp_path, 0, 1, 1).gripper_camera is gripper
         train = recipe._train_config(r, demos, tmp_path / "kisa", tmp_path / "cache")
         assert train.camera_key == (camera_key or "observation.images.static")
+        assert train.motion is bool(motion)  # off in the preset, on when asked
