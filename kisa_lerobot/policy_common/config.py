@@ -1,7 +1,8 @@
-"""What the LCBC and LISA configs share: a (state, action) history window, Adam and its lr schedule.
+"""What the LCBC and LISA configs share: the (state, action) history window and widths, Adam and its lr
+schedule, the normalisation.
 
 Both policies see the last ``context_length`` frames through LeRobot's ``delta_timestamps`` and
-train with Adam, so the LeRobot config hooks for that live here once.
+train with Adam, so those fields and LeRobot's config hooks for them live here once.
 
 The schedule: ``constant`` (the paper) or ``cosine``, a decay over the whole run (``--steps``, which
 LeRobot hands the scheduler) to ``lr_final_ratio`` x the lr, after ``lr_warmup_steps`` of linear
@@ -13,8 +14,9 @@ warm-up. Why offer it: on short CPU runs the decay is what turns a noisy fit int
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from lerobot.configs import NormalizationMode
 from lerobot.optim import AdamConfig
 from lerobot.optim.schedulers import LRSchedulerConfig
 from torch.optim import Optimizer
@@ -41,10 +43,43 @@ class CosineOverRunSchedulerConfig(LRSchedulerConfig):
         )
 
 
+@dataclass
 class HistoryWindowConfig:
-    """Mixin for a ``PreTrainedConfig`` with ``context_length``, ``d_model``, ``n_heads``,
-    ``optimizer_lr`` / ``optimizer_weight_decay`` / ``optimizer_grad_clip_norm`` and
-    ``lr_schedule`` / ``lr_warmup_steps`` / ``lr_final_ratio`` fields."""
+    """The fields and LeRobot hooks both policies share; mixed in before ``PreTrainedConfig``
+    (``class LCBCConfig(HistoryWindowConfig, PreTrainedConfig)``), so they parse as ``--policy.<field>``."""
+
+    context_length: int = 10
+    """Frames of (state, action) history the policy sees (the current frame included)."""
+    d_model: int = 128
+    n_heads: int = 4
+    dropout: float = 0.1
+    action_history: bool = True
+    """Past actions as tokens of the decision transformer (paper). False = a state-only history window,
+    which avoids copying the previous action when demonstrations are few (the small study presets)."""
+    text_encoder: str = "minilm"
+    """Frozen instruction encoder (MiniLM, 384-d, bundled offline)."""
+
+    optimizer_lr: float = 1e-4
+    """Adam lr of the policy (LISA: of its low level; the skill predictor has its own)."""
+    optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+    lr_schedule: str = "constant"
+    """'constant' (paper) or 'cosine': decay over the run's --steps to lr_final_ratio x the lr."""
+    lr_warmup_steps: int = 0
+    lr_final_ratio: float = 0.0
+
+    normalization_min_std: float = 0.01
+    """Floor under the dataset stds used to normalise states and actions (0 = LeRobot's plain std):
+    Playtable's hand roll / pitch are constant up to ~1e-4 in the demos, so without it a tiny drift in
+    closed loop is a 9-sigma input (kisa_lerobot.policy_common.stats)."""
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MEAN_STD,
+            "ENV": NormalizationMode.MEAN_STD,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
 
     def check_sizes(self) -> None:
         if self.context_length < 1:

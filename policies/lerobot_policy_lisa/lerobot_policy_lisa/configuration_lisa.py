@@ -19,9 +19,9 @@ transformer over (state, action) tokens) acts given that skill.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs import PreTrainedConfig
 
 from kisa_lerobot.policy_common.config import HistoryWindowConfig
 from kisa_lerobot.policy_common.text import DEFAULT_CLAUSE_SEPARATOR
@@ -37,17 +37,8 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     """'vq' (skill discovery) or 'annotations' (the dataset's skill_index column)."""
     horizon: int = 10
     """H: the skill predictor chooses a new skill every H steps."""
-    context_length: int = 10
-    """Frames of history seen by both levels (the current frame included)."""
-    d_model: int = 128
-    n_heads: int = 4
     policy_layers: int = 1
     skill_predictor_layers: int = 1
-    dropout: float = 0.1
-    action_history: bool = True
-    """Past actions as tokens of the decision transformer (paper). False = a state-only history window,
-    which avoids copying the previous action when demonstrations are few (the small study presets)."""
-    text_encoder: str = "minilm"
     instruction_view: str = "tokens"
     """What the skill predictor reads of the instruction: 'tokens' (MiniLM's per-token states, the
     paper) or 'clauses' (one MiniLM sentence embedding per clause, split at ``clause_separator``): for
@@ -76,29 +67,8 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     fps: float | None = None
     """Dataset frame rate, to align training decision points with the rollout's every-H-steps schedule."""
 
-    optimizer_lr: float = 1e-4
-    """Low-level policy learning rate."""
     skill_predictor_lr: float = 1e-5
-    optimizer_weight_decay: float = 0.0
-    optimizer_grad_clip_norm: float = 10.0
-    lr_schedule: str = "constant"
-    """'constant' (paper) or 'cosine': decay over the run's --steps to lr_final_ratio x the lr
-    (kisa_lerobot.policy_common.config)."""
-    lr_warmup_steps: int = 0
-    lr_final_ratio: float = 0.0
-
-    normalization_min_std: float = 0.01
-    """Floor under the dataset stds used to normalise states and actions (0 = LeRobot's plain std):
-    Playtable's hand roll / pitch are constant up to ~1e-4 in the demos, so without it a tiny drift in
-    closed loop is a 9-sigma input (kisa_lerobot.policy_common.stats)."""
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.MEAN_STD,
-            "ENV": NormalizationMode.MEAN_STD,
-            "ACTION": NormalizationMode.MEAN_STD,
-        }
-    )
+    """Adam lr of the skill predictor (a param group beside the low level's optimizer_lr)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
