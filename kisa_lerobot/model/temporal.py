@@ -222,7 +222,7 @@ class TemporalModule(nn.Module):
         """``before`` [B, Dv]: the frame preceding ``x[:, 0]`` (None: ``x`` starts the episode)."""
         if self.config.motion:
             first = x[:, :1] if before is None else before[:, None]
-            x = torch.cat([x, x - torch.cat([first, x[:, :-1]], dim=1)], dim=-1)
+            x = torch.cat([x, torch.diff(x, dim=1, prepend=first)], dim=-1)
         h = self.input_proj(self.input_norm(x))
         if self.mlp is not None:
             return self.mlp(h)
