@@ -1,6 +1,6 @@
 """The paper's policy study (Table 4) on Playtable, end to end, in one command:
 
-    .venv/bin/python recipes/train_lisa_kisa.py --preset quick          # <= 15 min on 2 CPU cores
+    .venv/bin/python recipes/train_lisa_kisa.py --preset quick          # the README's main job, CPU
     .venv/bin/python recipes/train_lisa_kisa.py --preset full           # paper-like counts (GPU if present)
     .venv/bin/python recipes/train_lisa_kisa.py --preset quick --policy_steps=300 --eval_chains=50
 
@@ -20,57 +20,18 @@ outputs and a ``.done`` marker last; a rerun skips finished stages and refuses t
   e. eval/<method>/seed<k>: all on the same chains and env seeds, CALVIN protocol (5-chains);
   f. results: results.md (Table-4 style, mean ± std over seeds), results.csv, results.png.
 
-Policy training on CPU (small presets). Measured on the quick preset's data: LeRobot's map-style
-dataset costs ~4-8 ms per sample for a 10-frame history window (``datasets`` copies the feature
-schema on every column access), the model update ~10x less; ``--dataset.streaming=true`` (one
-fork-started loader worker) reads parquet sequentially at ~0.5 ms per frame (the policy copies carry
-no language rows, which doubled that), so the small presets stream and the full preset stays
-map-style. LeRobot's streaming shuffle buffer holds 1000 frames, i.e. each batch came from the last
-4-5 episodes read, and lerobot-train has no flag for it: the small presets make it hold the whole
-policy dataset (``--train_full_shuffle``, ``kisa_lerobot.study.shuffle_buffer``), and train at dropout
-0 (``--policy_dropout``). Measured on 200 GT-annotated demos, LISA's low level handed the true skill
-(2000 x 64, 24 chains): LeRobot's streaming order 1.00 average length, uniform batches 1.71 / 2.83
-(two seeds); dropout 0.1 instead of 0 with uniform batches 0.71; the earlier recipe setting
-(streaming order, dropout 0.1) 0.29.
-All runs of a stage go through one warm server (``kisa_lerobot.study.warm_train``) that imports
-LeRobot and MiniLM once and forks a child per run calling LeRobot's own ``lerobot_train.main()``
-with the recorded argv, instead of paying 20-30 s of start-up per run. The small presets use a
-state-only history (``--policy.action_history=false``): with 40 demos a decision transformer that
-sees its past actions copies them (quick data, LCBC: teacher-forced action MSE 0.03, free-running
-0.15, mean action 0.23; state-only 0.10 both ways).
-
-Runtime. ``--preset quick`` measured 10 min 57 s from a fresh clone here (2 cores, nothing else
-running): demos 120 s (60 labelled + 100 policy demos of 2-5 articulated tasks), KISA 36 s,
-annotation 27 s, 15 lerobot-train runs of 600 x 64 samples 355 s (2 at a time; each waits ~15 s once
-for the whole-dataset shuffle buffer to fill, later passes reuse its frames), 15 evaluations of 12
-chains 110 s. Every run writes its figures to ``wall_times.json``. The small presets use Playtable's
-8 articulated tasks (``--task_set``): with tens of demos over all 34 tasks no method completed a
-subtask. What limits them (measured): the low level's training budget — handed the true current
-skill, LISA's low level trained on the quick data scored 0.25 / 0.79 / 2.38 average length after 400
-/ 700 / 1000 steps (cosine from 3e-3), and 600 steps is what fits 15 runs in the budget (1000 steps:
-14 min 58 s); the high level — its first skill of an unseen chain
-(``kisa_lerobot.study.skill_probe``) was right in 0.46 of 100 chains reading tokens, 0.54 reading
-clauses (0.82 / 0.95 with 200 demos x 2000 steps), which is why the small presets read clauses
-(``--lisa_instruction_view``). Quick, aligned: LCBC 0.03, LISA 0.03, LISA+weak 0.19, LISA+KISA 0.17,
-LISA+GT 0.25 (KISA labels top-1 0.93; instruction-only labels 0.89 and LISA on them 0.19); 5x larger
-(120 labelled, 200 policy demos x 2000 steps, README): LCBC 0.18, LISA 0.07, LISA+weak 1.03,
-LISA+KISA 1.25, LISA+GT 0.96. Without the alignment (the paper's setting) KISA's labels reach top-1
-0.35 / 0.59 and LISA+KISA 0.03 / 0.25.
-``--preset full`` is an ESTIMATE extrapolated from those per-unit costs, not a measured run:
-- demos: ~2.7 s per 2-5-task episode per worker here, ~5 s for 2-10 tasks -> 1240 episodes
-  ~1.7 h on 2 workers (``--demo_workers=8`` on a 16-core machine: ~25 min);
-- KISA: embedding 124k frames (~60 frames/s on CPU, far faster on a GPU) plus 2000 steps:
-  ~1 h on CPU, minutes on a GPU;
-- policies: LeRobot's data loading of a 10-frame history window costs ~8 ms per sample per core
-  (measured), so a 128-batch step is ~1.1 s on one CPU core: 20k steps ~6 h per run, 15 runs ~45 h
-  with 2 at a time. With CUDA the update is negligible and ``train_num_workers=4`` loaders cut the
-  data time ~4x: ~1.5-2 h per run, ~9 h for 15 runs with ``--train_jobs=3`` on 16 cores;
-- evaluation: 1000 chains MEASURED at 541 s (9.0 min, 334 env steps/s, 2 env workers) for the
-  quick preset's LISA+KISA, which fails early, and at 977 s (16.3 min, 258 env steps/s) for the 5x
-  study's LISA+GT (avg len 1.05) (``benchmarks/bench_eval.py --num_chains=1000
-  --task_set=articulated --instruction_mode=chain``); a policy that used every step budget would
-  need ~58 min (extrapolated from the latter's steps/s): 2-15 h for 15 policies, less with
-  ``--eval_envs=8`` on more cores.
+How the small presets train, and why (figures in docs/results.md): policies read state-only copies
+of the demos (no cameras, no language rows) through ``--dataset.streaming=true``, which is far cheaper
+per sample on a CPU than LeRobot's map-style dataset; LeRobot's streaming shuffle buffer is made to
+hold the whole policy dataset (``--train_full_shuffle``, ``kisa_lerobot.study.shuffle_buffer``),
+since its 1000-frame default draws each batch from the last few episodes read; dropout 0, a cosine
+lr decay from 3e-3 and a state-only history (``--policy.action_history=false``: with few demos a
+decision transformer that sees its past actions copies them). All runs of a stage go through one
+warm server (``kisa_lerobot.study.warm_train``) that imports LeRobot and MiniLM once and forks a
+child per run calling LeRobot's own ``lerobot_train.main()`` with the recorded argv. The small
+presets use Playtable's 8 articulated tasks (``--task_set``): tens of demos cannot teach a policy
+all 34. Every run writes its stage wall times to ``wall_times.json``; ``--preset full`` has not been
+run (its runtime estimate is in docs/results.md).
 """
 
 from __future__ import annotations
@@ -225,7 +186,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 @dataclass
 class StudyConfig:
     preset: str = "quick"
-    """ci (the test), quick (<= 15 min on 2 cores) or full (paper-like counts)."""
+    """ci (the test), quick (the README's main job, minutes on 2 cores) or full (paper-like counts)."""
     output_dir: str | None = None
     """Default: outputs/lisa_kisa_study/<preset>."""
     seed: int = 0
@@ -259,15 +220,11 @@ class StudyConfig:
     """AdamW lr of KISA (paper 1e-4; the small presets use more to converge in few steps)."""
     kisa_lr_schedule: str | None = None
     """KISA's --loop.lr_schedule: 'constant' (paper, every preset) or 'cosine' (decay to 0 over
-    kisa_steps). Measured, labels on the policy demos: quick top-1 0.353 -> 0.400, F1@100 0.369 ->
-    0.394; 5x top-1 0.587 -> 0.505, F1@100 0.320 -> 0.357, and LISA+KISA 0.25 +- 0.03 -> 0.15 +- 0.05."""
+    kisa_steps)."""
     kisa_peak_criterion: str | None = None
     """How KISA's peak parameters are chosen on the labelled validation demos (--peak_search.criterion):
-    'f1' (keyframe F1@100, every preset) or 'f1_top1' (mean of F1@100 and per-frame top-1). Measured
-    with the cosine schedule: 'f1_top1' raised the labels' top-1 on the policy demos (quick 0.40 ->
-    0.53, 5x 0.51 -> 0.66) by cutting them into more segments (number error quick 0.36 -> 0.92, 5x
-    0.28 -> 2.30); LISA+KISA 5x 0.15 +- 0.05 -> 0.24 +- 0.10, i.e. back to the constant-lr 'f1' labels'
-    0.25 +- 0.03."""
+    'f1' (keyframe F1@100, every preset) or 'f1_top1' (mean of F1@100 and per-frame top-1, which
+    cuts the labels into more, shorter segments)."""
     kisa_batch_size: int | None = None
     kisa_width: int | None = None
     kisa_layers: int | None = None
@@ -276,16 +233,13 @@ class StudyConfig:
     kisa_num_frames: int | None = None
     kisa_motion: bool | None = None
     """KISA's temporal module also reads each frame's change since the previous one (kisa-train
-    --motion; off in every preset, as in the paper). Measured on the quick preset's data (one KISA
-    run each): aligned labels on the policy demos F1@100 0.68 -> 0.82, top-1 0.93 -> 0.95 (library-wide
-    on the labelled val demos 0.47 -> 0.56), LISA+KISA 0.17 +- 0.08 -> 0.11 +- 0.13 average length,
-    i.e. no gain for the policy at this budget, where even LISA+GT reaches only 0.25."""
+    --motion; off in every preset, as in the paper: better labels, no policy gain at the small
+    presets' budget)."""
     kisa_camera_key: str | None = None
     """The camera(s) KISA and the weak annotator watch; several joined with '+', e.g.
     "observation.images.static+observation.images.gripper" (the demos then also render the gripper
-    camera). Measured on the quick data (3 KISA seeds, labels on the policy demos): static 64 px top-1
-    0.35-0.42; both cameras with --static_size=128 --kisa_image_size=112 0.62, ~3 min more per run;
-    LISA+KISA did not gain from it (README, Policy study)."""
+    camera; better library-wide labels at some minutes more per run, no policy gain in the small
+    presets)."""
     align_to_task: bool | None = None
     """KISA and the weak annotator label each policy demo's segments with the skills its chain
     instruction names, in order, and only place the boundaries (kisa-annotate --align_to_task; every
@@ -303,22 +257,21 @@ class StudyConfig:
     since at 1e-5 the high level barely moves in a few hundred steps)."""
     policy_lr_schedule: str | None = None
     """'constant' (paper) or 'cosine' (decay over the run to 0; --policy.lr_schedule). The small presets
-    decay: on the quick data, LISA's low level handed the true skill, 1000 x 64 steps: constant 1e-3
-    0.71 average length, constant 3e-3 1.71, cosine from 3e-3 2.38 (24 chains)."""
+    decay, which is what makes a short CPU run usable."""
     policy_action_history: bool | None = None
     """Past actions as decision-transformer tokens (paper: True). The small presets use False: with
-    40 demos the model copies its previous action (teacher-forced action MSE 0.03 vs 0.15 free-running)."""
+    few demos the model copies its previous action."""
     lisa_instruction_view: str | None = None
     """What every LISA variant's skill predictor reads of the chain instruction: 'tokens' (paper) or
     'clauses' (one MiniLM embedding per clause; --policy.instruction_view). LCBC is unchanged."""
     train_streaming: bool | None = None
-    """lerobot-train --dataset.streaming (small presets: ~10x cheaper data loading on CPU, local shuffle)."""
+    """lerobot-train --dataset.streaming (small presets: much cheaper data loading on CPU, local shuffle)."""
     train_full_shuffle: bool | None = None
     """With streaming: LeRobot's shuffle buffer holds the whole policy dataset, so batches are uniform
     draws instead of the last few episodes read (kisa_lerobot.study.shuffle_buffer; CPU runs only)."""
     policy_dropout: float | None = None
-    """Transformer dropout of LCBC and LISA (None: the policies' 0.1, paper). The small presets use 0:
-    LISA's low level handed the true skill, 200 demos x 2000 steps: 1.71 average length vs 0.71 at 0.1."""
+    """Transformer dropout of LCBC and LISA (None: the policies' 0.1, paper). The small presets use 0,
+    which their short runs fit better."""
     train_jobs: int | None = None
     train_num_workers: int | None = None
     eval_chains: int | None = None

@@ -249,8 +249,7 @@ def write_annotated_dataset(
     an existing ``output_dir`` (the new copy is complete before the old one is removed).
     ``language_rows=False`` writes the per-frame columns only (a source's ``language_persistent``
     is dropped too): a training copy for policies that read ``skill_index``, since LeRobot reads the
-    per-frame list of rows with every sample (streamed: 0.90 vs 0.49 ms per frame with / without it,
-    measured on the policy study's data).
+    per-frame list of rows with every sample (nearly doubling the cost of a streamed frame).
     """
     from lerobot.datasets.dataset_tools import modify_features, recompute_stats
     from lerobot.datasets.language import LANGUAGE_PERSISTENT, language_feature_info

@@ -7,9 +7,8 @@ yielded before the next one is touched. Episodes already in the cache are not de
 Several cameras can be watched at once: ``camera_key`` may join feature keys with ``+``
 (``observation.images.static+observation.images.gripper``). Each camera is embedded and cached on its
 own and a frame's embedding is the concatenation, in the order given. This matters on tabletop
-scenes: from a static view a block is a few pixels, the wrist camera sees it turn (measured on
-Playtable, same demos and settings: KISA's test F1@100 39% -> 51%, top-1 40% -> 55% with both; see
-the README).
+scenes: from a static view a block is a few pixels, the wrist camera sees it turn (the Playtable
+A/B is in docs/results.md).
 """
 
 from __future__ import annotations

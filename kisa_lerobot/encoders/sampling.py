@@ -1,6 +1,6 @@
 """Which frames of an episode go through the vision encoder, and how to map back.
 
-The vision encoder is the cost of annotation (~60 frames/s on two CPU cores), so episodes can be
+The vision encoder is most of the cost of annotation, so episodes can be
 subsampled: a fixed number of frames per episode (the paper resamples every video to 100, end
 points included) or every `stride`-th frame. Either way the first and the last frame are always
 encoded, because the last frame closes the last segment. Keyframes predicted on the sampled

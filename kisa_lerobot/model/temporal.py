@@ -18,7 +18,7 @@ beside ``x_i`` (0 at the first frame; an appended frame's change is taken from t
 frame, so ``extend`` stays exact). A skill is a change of the scene, and frozen features of
 consecutive frames differ by little: handing the module the difference lets it see motion without
 having to learn to subtract through attention from a few hundred demonstrations. It is not in the
-paper; on Playtable it raised keyframe F1@100 from 51 % to 66-67 % (README, "KISA").
+paper, so it is off by default (its Playtable A/B is in docs/results.md).
 
 The ``temporal=False`` variant is a per-frame MLP with the same input and output, used for the paper's
 "w/o temporal module" ablation (Table 3).

@@ -100,7 +100,7 @@ class PeakSearchConfig:
     """Grid of peak-picking parameters tried on the validation split (distances in sampled frames,
     prominences in cosine units, Gaussian smoothing sigma in sampled frames). ``criterion``: ``f1``
     ranks by F1@100 alone; ``f1_top1`` by the mean of F1@100 and per-frame top-1, for labels a policy
-    reads frame by frame (on the quick study's data it chose more, shorter segments: top-1 up, F1 down)."""
+    reads frame by frame (it tends to choose more, shorter segments)."""
 
     criterion: str = "f1"
     distances: list[int] = field(default_factory=lambda: [2, 3, 4, 6, 8])

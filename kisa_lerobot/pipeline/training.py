@@ -70,7 +70,7 @@ class LoopConfig:
     steps: int = 2000
     batch_size: int = 32
     lr: float = 1e-4
-    # "constant" (paper) or "cosine": decay to 0 over ``steps`` (short CPU runs: see README)
+    # "constant" (paper) or "cosine": decay to 0 over ``steps`` (for short CPU runs)
     lr_schedule: str = "constant"
     weight_decay: float = 2e-5
     seed: int = 0

@@ -7,9 +7,8 @@ train with Adam, so those fields and LeRobot's config hooks for them live here o
 The schedule: ``constant`` (the paper) or ``cosine``, a decay over the whole run (``--steps``, which
 LeRobot hands the scheduler) to ``lr_final_ratio`` x the lr, after ``lr_warmup_steps`` of linear
 warm-up. Why offer it: on short CPU runs the decay is what turns a noisy fit into a usable low level
-(measured on the quick study preset's 100 GT-annotated demos, LISA's low level handed the true skill,
-1000 x 64 steps, 24 chains: constant 1e-3 0.71 average length, constant 3e-3 1.71, cosine from 3e-3
-2.38). LeRobot's own cosine scheduler needs the decay length in the config; this one reads the run's.
+(figures in docs/results.md). LeRobot's own cosine scheduler needs the decay length in the config;
+this one reads the run's.
 """
 
 from __future__ import annotations

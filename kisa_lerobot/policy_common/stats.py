@@ -3,7 +3,7 @@
 LeRobot's MEAN_STD normaliser divides by ``std + 1e-8``. Playtable has features that are constant
 up to simulator noise in the demonstrations — the hand's roll and pitch (std ~1.5e-4 rad), block
 tilts (~4e-12 rad), the roll / pitch actions (~3e-3) — so in closed loop a drift of a thousandth of
-a radian becomes a 9-sigma input (measured on the quick study preset's data), and in training the
+a radian becomes a 9-sigma input, and in training the
 near-constant action dimensions get normalised targets tens of sigmas wide. Flooring the std at a
 physically negligible value (default 0.01: 1 cm, 0.01 rad, 1 % of the action range) keeps such
 features from dominating, and leaves every feature that really varies untouched.

@@ -5,8 +5,7 @@ Tokens: ``P`` conditioning prefix tokens (instruction or skill), then the interl
 With ``action_tokens=False`` the window is ``s_1, ..., s_T`` only: with few demonstrations a model
 that sees its past actions learns to copy them (actions are smooth, so ``a_{t-1}`` predicts ``a_t``
 well on the data), which fits the training set but compounds its own errors in closed loop
-("copycat" behaviour cloning; measured on the quick study preset: teacher-forced action MSE 0.03,
-free-running 0.15, against 0.23 for the mean action).
+("copycat" behaviour cloning; docs/results.md has the study's figures).
 A causal mask makes the prediction read at ``s_i`` depend on the prefix, states ``<= i`` and
 actions ``< i`` only, so one pass trains every position of the window and a rollout can feed the
 same window it was trained on. Padded history (before the episode start) is masked as keys; the

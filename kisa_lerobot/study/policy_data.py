@@ -9,7 +9,7 @@ frames).
 
 Why no ``language_persistent`` rows: the policies read the ``skill_index`` column, while LeRobot
 decodes the per-frame list of language rows with every sample, which nearly doubles the cost of
-reading a frame (0.90 vs 0.49 ms streamed, measured on the quick preset's data).
+reading a frame (docs/results.md).
 
 Variants (all the same frames and actions; only the skill columns differ):
 - ``ground_truth``: the demos' oracle columns (the upper bound, LISA+GT); also what LCBC and

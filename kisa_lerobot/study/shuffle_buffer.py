@@ -3,15 +3,13 @@
 Why: ``StreamingLeRobotDataset`` reads a one-shard dataset in file order and yields a random frame
 of a 1000-frame buffer; ``lerobot-train`` builds it without a ``buffer_size`` and has no flag for
 one. With ~230-frame episodes a batch then comes from the last four or five episodes read, and a
-run shorter than an epoch ends fitted to the end of the file. Measured on 200 ground-truth
-annotated policy demos (LISA's low level handed the true skill, 2000 steps x 64, dropout 0, 24
-5-chains): batches in LeRobot's streaming order 1.00 average length, uniformly drawn 1.71 and
-2.83 (two seeds). A buffer holding every frame makes each pass a full random permutation, at the
-same per-frame read cost; the first batch waits for one full read of the dataset.
+run shorter than an epoch ends fitted to the end of the file, which costs the policies much of
+their success (docs/results.md). A buffer holding every frame makes each pass a full random
+permutation, at the same per-frame read cost; the first batch waits for one full read of the dataset.
 
 A buffer that held every frame of a camera-less dataset also keeps them for the next pass: LeRobot
-re-reads and re-assembles every frame (state / action history windows) at each pass, ~0.7 ms a
-frame, which on the quick preset's 22k frames was a 15-20 s wait per pass and per run. The later
+re-reads and re-assembles every frame (state / action history windows) at each pass, a wait of
+seconds per pass and per run even on the small presets' datasets. The later
 passes are fresh permutations of the same frames, drawn with the dataset's own rng, so what a run
 sees is distributed as before. Datasets with cameras are never kept (memory; image transforms).
 

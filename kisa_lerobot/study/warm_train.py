@@ -1,6 +1,6 @@
 """Run many ``lerobot-train`` invocations from one warm process: import once, fork per run.
 
-Why: on a small CPU machine each fresh ``lerobot-train`` process spends 20-30 s importing torch,
+Why: on a small CPU machine each fresh ``lerobot-train`` process spends tens of seconds importing torch,
 LeRobot, transformers and loading the frozen MiniLM before its first step; the quick study preset
 trains 15 policies, so start-up alone would eat minutes of its budget. Here one server process
 pays that once (no torch computation runs in it, so forking is safe), then forks a child per run

@@ -69,8 +69,8 @@ class DemoConfig:
     gripper_camera: bool = True
     video_codec: str = "libsvtav1"
     """The cameras' codec: "libsvtav1" (LeRobot's default; speed preset 12) or "h264" (libx264 preset
-    ultrafast): measured (benchmarks/bench_demos.py), 0.23 vs 1.51 ms CPU per 128 px static frame to
-    encode, 0.09 vs 0.25 to decode; KISA's labels came out a little worse (README, Playtable)."""
+    ultrafast): several times cheaper to encode and decode, but KISA's labels came out a little
+    worse from it (benchmarks/bench_demos.py; docs/results.md)."""
     shard_size: int = 10
     workers: int = 2
     max_steps_per_task: int = 180  # 12 s at 15 Hz; a demo whose expert needs more is redrawn

@@ -80,7 +80,7 @@ def euler_to_quat(e: np.ndarray) -> np.ndarray:
 
 class Cameras:
     """The env's cameras rendered through one offscreen GL context and one MjrContext, each read back at
-    its exact size into a fresh array. Pixel-identical to one `mujoco.Renderer` per camera, ~5% less CPU
+    its exact size into a fresh array. Pixel-identical to one `mujoco.Renderer` per camera, with less CPU
     (no context switch, one flip copy instead of two) and half the GL memory."""
 
     def __init__(self, model: mujoco.MjModel, sizes: dict[str, tuple[int, int]]):

@@ -405,7 +405,7 @@ class Expert:
         press_z = S.BUTTON_TOP + 0.03 - self._u(0.013, 0.016)
         # Descend fast to just above the cap, then press slowly: a full-speed press goes from untouched to
         # toggled in one step, so the demos never show a half-pressed button, and a cloned policy that
-        # arrives a few millimetres short stalls there (measured: hovering at 2-6 mm depth, 10 needed).
+        # arrives a few millimetres short stalls there (docs/results.md, Playtable experts).
         out.append(self._move_to((x, y, S.BUTTON_TOP + 0.045), yaw, CLOSE, tol=0.006, name="above"))
         press = self._move_to((x, y, press_z), yaw, CLOSE, tol=0.003, name="press", max_steps=30)
         press.speed = PRESS_SPEED

@@ -47,8 +47,8 @@ class SkillPredictor(nn.Module):
 
     Instruction tokens carry a learned position embedding of their own: in a chain instruction the
     order of the clauses is what says which skill comes first, and MiniLM's contextual states keep
-    little of the token order (measured on the quick preset, 200 demos: without it the first skill
-    of an unseen 5-chain was right in 21 of 40 chains)."""
+    little of the token order (without it the first skill of an unseen chain is often wrong;
+    docs/results.md)."""
 
     def __init__(
         self,
