@@ -14,6 +14,14 @@ when the annotation ends there):
   is not restricted to F1 matches). With unequal counts only ``min(K_pred, K_gt)`` pairs exist: the
   surplus keyframes are charged by the number error and F1, not by MAE. No pair (one list empty) ->
   NaN, which ``aggregate`` skips and counts; both empty -> 0.
+- strict figures (``strict_*``, reported first): every method closes its last segment on the episode's
+  last frame and every ground truth has a keyframe there, so the figures above hand out one free match
+  per episode (a method that predicts only the last frame scores F1 = 2 / (K + 1) and MAE 0). The strict
+  F1 drops the last frame from BOTH lists and scores the interior keyframes only (both interior lists
+  empty -> 1.0: a one-segment episode predicted as one segment); the strict MAE is the mean distance of
+  the pairs that strict F1 matched (NaN when none matched, i.e. it is bounded by the tolerance and says
+  how close the found keyframes are; F1 says how many were found). The all-keyframe figures stay as the
+  paper-compatible columns.
 - top-1: fraction of frames whose predicted skill equals the ground truth (unknown = wrong).
 - The paper's protocol: every video resampled to 100 frames with its keyframes kept, i.e. frame ``k``
   of ``T`` maps to ``round(k * 99 / (T - 1))``; tolerance +-2 on that timeline. Native-frame figures use
@@ -79,6 +87,27 @@ def mean_absolute_error(pred, gt) -> float:
     return float(dist[rows, cols].mean())
 
 
+def interior_keyframes(keyframes, length: int) -> np.ndarray:
+    """The keyframes other than the episode's last frame (``length - 1``): the ones a method must find."""
+    kf = _kf(keyframes)
+    return kf[kf != length - 1]
+
+
+def matched_mae(pred, gt, tolerance: float) -> float:
+    """Mean absolute distance of the one-to-one pairs F1 matched within ``tolerance``; NaN if none."""
+    pred, gt = _kf(pred), _kf(gt)
+    pairs = match_keyframes(pred, gt, tolerance)
+    if len(pairs) == 0:
+        return float("nan")
+    return float(np.abs(pred[pairs[:, 0]] - gt[pairs[:, 1]]).mean())
+
+
+def strict_scores(pred_interior, gt_interior, tolerance: float) -> dict[str, float]:
+    """Precision, recall, F1 and matched-pair MAE of interior keyframe lists (``interior_keyframes``)."""
+    p, r, f = precision_recall_f1(pred_interior, gt_interior, tolerance)
+    return {"precision": p, "recall": r, "f1": f, "mae": matched_mae(pred_interior, gt_interior, tolerance)}
+
+
 def top1_accuracy(pred_skills, gt_skills) -> float:
     pred, gt = np.asarray(pred_skills).reshape(-1), np.asarray(gt_skills).reshape(-1)
     if pred.shape != gt.shape or gt.size == 0:
@@ -113,13 +142,22 @@ def episode_metrics(
     num_frames: int = PAPER_NUM_FRAMES,
     native_window: int | None = None,
 ) -> dict[str, float]:
-    """All figures for one episode: ``*_100`` on the resampled timeline, ``*_native`` on frames."""
+    """All figures for one episode: ``*_100`` on the resampled timeline, ``*_native`` on frames;
+    ``strict_*`` on interior keyframes (the last frame dropped from both lists)."""
     pred, gt = _kf(pred_keyframes), _kf(gt_keyframes)
     pr, gr = resample_keyframes(pred, length, num_frames), resample_keyframes(gt, length, num_frames)
     window = native_tolerance(length, tolerance, num_frames) if native_window is None else native_window
     p100, r100, f100 = precision_recall_f1(pr, gr, tolerance)
     pn, rn, fn = precision_recall_f1(pred, gt, window)
+    # the last frame is dropped on native frames, so an interior keyframe that rounds onto 99 still counts
+    pi, gi = interior_keyframes(pred, length), interior_keyframes(gt, length)
+    s100 = strict_scores(
+        resample_keyframes(pi, length, num_frames), resample_keyframes(gi, length, num_frames), tolerance
+    )
+    sn = strict_scores(pi, gi, window)
     out = {
+        **{f"strict_{k}_100": v for k, v in s100.items()},
+        **{f"strict_{k}_native": v for k, v in sn.items()},
         "number_error": number_error(pred, gt),
         "precision_100": p100,
         "recall_100": r100,

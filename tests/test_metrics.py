@@ -9,12 +9,15 @@ from kisa_lerobot.metrics import (
     aggregate,
     episode_metrics,
     format_mean_std,
+    interior_keyframes,
     match_keyframes,
+    matched_mae,
     mean_absolute_error,
     native_tolerance,
     number_error,
     precision_recall_f1,
     resample_keyframes,
+    strict_scores,
     top1_accuracy,
 )
 
@@ -73,3 +76,41 @@ def test_top1_and_aggregate():
     assert agg["a"] == {"mean": 2.0, "std": pytest.approx(math.sqrt(2)), "n": 2, "missing": 0}
     assert agg["b"] == {"mean": 2.0, "std": 0.0, "n": 1, "missing": 1}
     assert format_mean_std(agg["a"], scale=100, digits=1) == "200.0 ± 141.4"
+
+
+def test_a_method_that_predicts_only_the_last_frame_gets_no_strict_credit():
+    gt = [20, 50, 99]  # length 100: the 100-frame timeline is the native one
+    m = episode_metrics([99], gt, length=100)
+    # paper-compatible: one free match -> F1 = 2 / (K + 1), MAE 0 over the single pair
+    assert m["f1_100"] == pytest.approx(2 / (len(gt) + 1)) and m["mae_100"] == 0.0
+    assert m["f1_native"] == pytest.approx(0.5) and m["mae_native"] == 0.0
+    # strict: nothing interior predicted -> nothing found, and no matched pair to measure
+    assert m["strict_f1_100"] == 0.0 and m["strict_recall_100"] == 0.0 and m["strict_f1_native"] == 0.0
+    assert math.isnan(m["strict_mae_100"]) and math.isnan(m["strict_mae_native"])
+    agg = aggregate([m, episode_metrics([20, 51, 99], gt, length=100)])
+    assert agg["strict_f1_100"]["mean"] == pytest.approx(0.5)
+    assert agg["strict_mae_100"] == {"mean": 0.5, "std": 0.0, "n": 1, "missing": 1}
+
+
+def test_strict_scores_drop_the_last_frame_from_both_lists_and_mae_reads_matched_pairs():
+    gt, pred = [10, 20, 30, 99], [11, 19, 21, 60, 99]
+    m = episode_metrics(pred, gt, length=100)
+    assert m["f1_100"] == pytest.approx(2 / 3) and m["mae_100"] == 2.75  # all keyframes, as before
+    # interior: pred [11, 19, 21, 60] vs gt [10, 20, 30]: 2 one-to-one matches (11-10, 19/21-20)
+    assert (m["strict_precision_100"], m["strict_recall_100"]) == (2 / 4, 2 / 3)
+    assert m["strict_f1_100"] == pytest.approx(4 / 7)
+    assert m["strict_mae_100"] == 1.0  # the two matched pairs, 1 frame each; 30 and 60 are F1's misses
+    assert matched_mae(pred, gt, tolerance=2) == pytest.approx(2 / 3)  # 10-11, 20-19, 99-99
+    assert interior_keyframes(pred, 100).tolist() == [11, 19, 21, 60]
+    # one segment predicted as one segment: both interior lists empty, a perfect strict F1
+    one = episode_metrics([49], [49], length=50)
+    assert one["strict_f1_100"] == 1.0 and math.isnan(one["strict_mae_100"])
+    assert strict_scores([], [], 2)["f1"] == 1.0
+
+
+def test_strict_interior_is_chosen_on_native_frames():
+    # 299 of 301 frames rounds onto the 100-frame timeline's last frame (99) but is not the last frame
+    assert resample_keyframes([298, 299, 300], 301).tolist() == [98, 99, 99]
+    m = episode_metrics([299, 300], [298, 300], length=301)
+    assert m["strict_f1_100"] == 1.0 and m["strict_mae_100"] == 1.0  # 99 vs 98, still an interior pair
+    assert m["strict_f1_native"] == 1.0 and m["strict_mae_native"] == 1.0

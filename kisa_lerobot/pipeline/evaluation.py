@@ -65,7 +65,12 @@ ABLATION_LABELS = {
     "no_history_negatives": "w/o history negatives (disjoint history + reversal)",
     "no_temporal_module": "w/o temporal module (per-frame MLP, same losses)",
 }
+# strict figures (interior keyframes; MAE over F1-matched pairs) first, then the paper-compatible ones
+# (every keyframe, the episode's free last frame included; see kisa_lerobot.metrics)
 METRICS = (
+    ("strict_f1_100", "Strict F1 @100 (%) ↑", 100.0, 1),
+    ("strict_mae_100", "Strict MAE @100 ↓", 1.0, 2),
+    ("strict_f1_native", "Strict F1 native (%) ↑", 100.0, 1),
     ("number_error", "Number error ↓", 1.0, 2),
     ("f1_100", "F1 @100 (%) ↑", 100.0, 1),
     ("mae_100", "MAE @100 ↓", 1.0, 1),
@@ -390,7 +395,10 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
         f"`{meta['text_encoder']}`; sampling `{meta['sampling']}`.",
         "Figures: mean over test episodes per run, then mean ± std over runs (seeds). @100 = the paper's "
         "protocol (videos resampled to 100 frames, ±2 frames, one-to-one matching); native = native frames "
-        "with the same window scaled to the episode. UVD and KTS name no skills (top-1 n/a).",
+        "with the same window scaled to the episode. Strict = interior keyframes only (the episode's last "
+        "frame, which every method and every ground truth ends on, dropped from both lists), with the MAE "
+        "over the pairs strict F1 matched; the unmarked F1 / MAE columns are the paper-compatible ones over "
+        "all keyframes. UVD and KTS name no skills (top-1 n/a).",
         "",
         "## Table 1 — keyframe identification and skill annotation",
         "",

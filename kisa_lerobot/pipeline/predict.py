@@ -58,7 +58,8 @@ def to_native(seg: Segmentation, indices: np.ndarray, length: int) -> NativePred
 def prediction_metrics(
     pred: NativePrediction, truth: EpisodeAnnotation, with_skills: bool
 ) -> dict[str, float]:
-    """Table-1 figures of one episode (``*_100`` = paper protocol, ``*_native`` = frames)."""
+    """Table-1 figures of one episode (``*_100`` = paper protocol, ``*_native`` = frames; ``strict_*``
+    on interior keyframes beside the paper-compatible all-keyframe figures)."""
     return episode_metrics(
         pred.keyframes,
         truth.keyframes,
@@ -91,6 +92,7 @@ def segment_from_similarity(sim: np.ndarray, peak: PeakConfig) -> Segmentation:
 
 PEAK_CRITERIA = {
     "f1": "max mean f1_100 on validation, then min number_error",
+    "strict_f1": "max mean strict_f1_100 on validation, then min number_error",
     "f1_top1": "max mean of (f1_100, top1) on validation, then min number_error",
 }
 
@@ -99,8 +101,9 @@ PEAK_CRITERIA = {
 class PeakSearchConfig:
     """Grid of peak-picking parameters tried on the validation split (distances in sampled frames,
     prominences in cosine units, Gaussian smoothing sigma in sampled frames). ``criterion``: ``f1``
-    ranks by F1@100 alone; ``f1_top1`` by the mean of F1@100 and per-frame top-1, for labels a policy
-    reads frame by frame (it tends to choose more, shorter segments)."""
+    ranks by F1@100 alone; ``strict_f1`` by the strict F1@100 (interior keyframes, no free last-frame
+    match); ``f1_top1`` by the mean of F1@100 and per-frame top-1, for labels a policy reads frame by
+    frame (it tends to choose more, shorter segments)."""
 
     criterion: str = "f1"
     distances: list[int] = field(default_factory=lambda: [2, 3, 4, 6, 8])
@@ -129,7 +132,7 @@ def select_peak_config(
             pred = to_native(segment_from_similarity(sim, cfg), ep.indices, ep.length)
             rows.append(prediction_metrics(pred, ep.truth, with_skills=with_skills))
         stats = aggregate(rows)
-        score = stats["f1_100"]["mean"]
+        score = stats["strict_f1_100" if search.criterion == "strict_f1" else "f1_100"]["mean"]
         if with_skills:
             score = 0.5 * (score + stats["top1"]["mean"])
         key = (score, -stats["number_error"]["mean"])
@@ -140,6 +143,7 @@ def select_peak_config(
         "criterion": PEAK_CRITERIA[search.criterion],
         "val_score": best_key[0],
         "val_f1_100": best_stats["f1_100"]["mean"],
+        "val_strict_f1_100": best_stats["strict_f1_100"]["mean"],
         **({"val_top1": best_stats["top1"]["mean"]} if with_skills else {}),
         "val_number_error": -best_key[1],
         "grid_points": tried,

@@ -114,14 +114,15 @@ def evaluate_loss(
 
 
 def validation_scores(module, episodes, text, peak: PeakConfig, device) -> dict[str, float]:
-    """Mean F1 (100-frame protocol), number error and top-1 of ``module`` on ``episodes``."""
+    """Mean strict and paper-compatible F1 (100-frame protocol), number error and top-1 of ``module``
+    on ``episodes``."""
     sims = similarity_curves(module, episodes, text, device)
     rows = [
         prediction_metrics(to_native(segment_from_similarity(s, peak), e.indices, e.length), e.truth, True)
         for s, e in zip(sims, episodes, strict=True)
     ]
     stats = aggregate(rows)
-    return {k: stats[k]["mean"] for k in ("f1_100", "number_error", "top1")}
+    return {k: stats[k]["mean"] for k in ("strict_f1_100", "f1_100", "number_error", "top1")}
 
 
 def train_kisa(
@@ -232,7 +233,7 @@ def train_kisa(
             bar.set_postfix(
                 loss=f"{last_loss:.3f}",
                 val_loss=f"{entry['val_loss']:.3f}",
-                val_f1=f"{entry['val_f1_100']:.2f}",
+                val_strict_f1=f"{entry['val_strict_f1_100']:.2f}",
             )
         if out_dir is not None and step % loop.save_every == 0 and step < loop.steps:
             save_checkpoint(out_dir, snapshot(step, final=False), module, opt, gen)

@@ -69,6 +69,14 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
     kisa = rows["KISA"]
     assert kisa["runs"] == "2" and 0.0 <= float(kisa["f1_100_mean"]) <= 1.0 and float(kisa["top1_std"]) >= 0.0
     assert rows["UVD"]["top1_mean"] == "n/a" and rows["UVD"]["runs"] == "1"
+    # strict columns come first; each method ends on the last frame, whose free match only the
+    # paper-compatible F1 counts, so strict F1 can never be above it
+    header = md.splitlines()[
+        md.splitlines().index("## Table 1 — keyframe identification and skill annotation") + 2
+    ]
+    assert header.index("Strict F1 @100") < header.index("Strict MAE @100") < header.index("| F1 @100")
+    for name in ("KISA", "FT- (frame-level fine-tune)", "UVD", "KTS"):
+        assert float(rows[name]["strict_f1_100_mean"]) <= float(rows[name]["f1_100_mean"]), name
     ablation_rows = [r for r in rows.values() if r["group"] == "ablation"]
     assert len(ablation_rows) == 3 and all(r["runs"] == "1" for r in ablation_rows)
     results = json.loads((tmp_path / "eval" / "results.json").read_text())

@@ -41,3 +41,28 @@ def test_the_criterion_decides_between_exact_keyframes_and_right_skills():
 
     with pytest.raises(ValueError, match="criterion='top5'"):
         select_peak_config([sim], [ep], replace(grid, criterion="top5"))
+
+
+def test_the_strict_criterion_does_not_reward_predicting_only_the_last_frame():
+    """Truth: keyframes 19 and 39 of 40. Four small bumps (prominence 0.1) at 5, 12, 19, 30: a high
+    prominence keeps none of them (only the last frame closes the episode: F1@100 2/3 from the free
+    match, strict 0); a low one keeps all four (one true interior keyframe among them: F1@100 0.57,
+    strict 0.4). The paper-compatible criterion picks the first, the strict one the second."""
+    n = 40
+    f = np.full(n, 0.5)
+    f[[5, 12, 19, 30]] = 0.6
+    f[33:] = np.linspace(0.5, 0.9, n - 33)
+    sim = np.zeros((n, 2))
+    sim[:20, 0], sim[20:, 1] = f[:20], f[20:]
+    truth = EpisodeAnnotation.from_segments(0, n, [(0, 19, 0), (20, 39, 1)])
+    ep = LabelledEpisode(0, np.arange(n), torch.zeros(n, 4), truth, [(0, 19, 0), (20, 39, 1)])
+    grid = PeakSearchConfig(distances=[3], prominences=[0.05, 0.2], smoothings=[0.0])
+
+    paper, summary = select_peak_config([sim], [ep], grid)
+    assert paper.prominence == 0.2
+    assert summary["val_f1_100"] == pytest.approx(2 / 3) and summary["val_strict_f1_100"] == 0.0
+    strict, summary = select_peak_config([sim], [ep], replace(grid, criterion="strict_f1"))
+    assert strict.prominence == 0.05
+    assert summary["val_strict_f1_100"] == pytest.approx(0.4) and summary["val_f1_100"] == pytest.approx(
+        4 / 7
+    )
