@@ -24,8 +24,14 @@ import shutil
 import tempfile
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from kisa_lerobot.data.annotation import EpisodeAnnotation
+from kisa_lerobot.study.stages import Stage, run_stage
+
+if TYPE_CHECKING:
+    from kisa_lerobot.study.config import Resolved
+    from kisa_lerobot.study.pipeline import Encoders
 
 COPIED_META_FILES = ("meta/skills.json", "meta/playtable_episodes.json")
 
@@ -96,3 +102,170 @@ def write_variant(
     if episodes_meta.is_file():
         shutil.copy2(episodes_meta, Path(out) / COPIED_META_FILES[1])
     return Path(out)
+
+
+def _annotation_quality(pred: dict, truth: dict) -> dict[str, float]:
+    """Table-1 figures of an annotator on the policy demos (whose oracle ground truth is known)."""
+    import numpy as np
+
+    from kisa_lerobot.metrics import aggregate, episode_metrics
+
+    rows = [
+        episode_metrics(
+            p.keyframes,
+            truth[e].keyframes,
+            p.length,
+            np.asarray(p.skill_index),
+            np.asarray(truth[e].skill_index),
+        )
+        for e, p in pred.items()
+    ]
+    stats = aggregate(rows)
+    return {k: stats[k]["mean"] for k in ("f1_100", "number_error", "top1") if k in stats}
+
+
+def _instruction_only(ds, results: dict, annotator) -> dict:
+    """The reference without vision: each demo split into the skills its task names by the KISA
+    checkpoint's duration prior alone (``align_chain`` with no similarities)."""
+    from kisa_lerobot.data.dataset_io import episode_task
+    from kisa_lerobot.model.chain_alignment import align_chain, parse_chain
+    from kisa_lerobot.pipeline.predict import to_native
+
+    prior, config = annotator.checkpoint.chain_aligner()
+    out = {}
+    for e, a in results.items():
+        order = parse_chain(episode_task(ds, e), annotator.library.aliases())
+        seg = align_chain(None, order, a.sampled_indices, prior, config, len(annotator.library))
+        out[e] = to_native(seg, a.sampled_indices, a.length).to_annotation(e)
+    return out
+
+
+def stage_policy_data(
+    r: Resolved, root: Path, demos: dict[str, Path], kisa_ckpt: Path, enc: Encoders
+) -> dict[str, dict]:
+    """c. The policy demos without cameras, with oracle / KISA / weak skill columns. Every preset
+    aligns both annotators to each demo's chain instruction (``align_to_task``): the instruction
+    names the segments and their order, the annotator places the boundaries."""
+    base = root / "policy_data"
+    video_root = demos["policy_train"]
+    gt_dir = base / "ground_truth"
+    gt = run_stage(
+        Stage("policy_data/ground_truth", gt_dir, {"source": str(video_root)}),
+        lambda: {
+            "root": str(state_only_copy(video_root, gt_dir / "data", "local/playtable_policy_gt")),
+            "repo_id": "local/playtable_policy_gt",
+        },
+    )
+    out = {"ground_truth": gt}
+    cache = root / "embedding_cache"
+
+    def annotate_kisa():
+        from kisa_lerobot.data import open_dataset, read_annotations
+        from kisa_lerobot.pipeline.annotator import KisaAnnotator
+
+        annotator = KisaAnnotator.from_pretrained(kisa_ckpt, device=r.device, vision_encoder=enc.vision)
+        ds = open_dataset(None, root=video_root)
+        results = dict(
+            annotator.annotate_episodes(
+                ds, cache_dir=cache, progress=r.progress, align_to_task=r.align_to_task
+            )
+        )
+        pred = {e: a.to_episode_annotation(e) for e, a in results.items()}
+        path = write_variant(
+            gt["root"], pred, annotator.library, base / "kisa" / "data", "local/playtable_policy_kisa", "kisa"
+        )
+        truth = read_annotations(ds)
+        out = {
+            "root": str(path),
+            "repo_id": "local/playtable_policy_kisa",
+            "quality": _annotation_quality(pred, truth),
+        }
+        if r.align_to_task:
+            out["quality_instruction_only"] = _annotation_quality(
+                _instruction_only(ds, results, annotator), truth
+            )
+        return out
+
+    def annotate_weak():
+        from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
+        from kisa_lerobot.encoders.cache import EmbeddingCache
+        from kisa_lerobot.encoders.sampling import FrameSampling
+        from kisa_lerobot.pipeline.episodes import load_labelled_episodes
+        from kisa_lerobot.study.weak import WeakAnnotator, WeakAnnotatorConfig
+
+        cfg = WeakAnnotatorConfig()
+        cfg.ft.steps, cfg.ft.seed = r.weak_ft_steps, r.seed
+        sampling = FrameSampling(num_frames=r.kisa_num_frames)
+        labelled = open_dataset(None, root=demos["labelled_train"])
+        library = read_skill_library(labelled.root)
+        eps = load_labelled_episodes(
+            labelled,
+            read_annotations(labelled),
+            enc.vision,
+            r.kisa_camera_key,
+            sampling,
+            EmbeddingCache(cache),
+            progress=r.progress,
+        )
+        weak = WeakAnnotator.fit(eps, enc.text.encode_texts(list(library.texts)), library, cfg, r.progress)
+        chain = {}
+        if r.align_to_task:
+            val = open_dataset(None, root=demos["labelled_test"])
+            val_eps = load_labelled_episodes(
+                val, read_annotations(val), enc.vision, r.kisa_camera_key, sampling, EmbeddingCache(cache)
+            )
+            chain = weak.fit_chain_alignment(eps, val_eps)
+        ds = open_dataset(None, root=video_root)
+        pred = weak.annotate_dataset(
+            ds, enc.vision, r.kisa_camera_key, sampling, cache, r.progress, r.align_to_task
+        )
+        path = write_variant(
+            gt["root"],
+            pred,
+            library,
+            base / "weak" / "data",
+            "local/playtable_policy_weak",
+            "weak:ft-aligned" if r.align_to_task else "weak:uvd+ft-",
+            {**cfg.to_dict(), "chain_alignment": chain},
+        )
+        return {
+            "root": str(path),
+            "repo_id": "local/playtable_policy_weak",
+            "quality": _annotation_quality(pred, read_annotations(ds)),
+        }
+
+    needed = needed_variants(r.methods)
+    if "kisa" in needed:
+        out["kisa"] = run_stage(
+            Stage(
+                "policy_data/kisa",
+                base / "kisa",
+                {"source": str(video_root), "checkpoint": str(kisa_ckpt), "align_to_task": r.align_to_task},
+            ),
+            annotate_kisa,
+        )
+    if "weak" in needed:
+        out["weak"] = run_stage(
+            Stage(
+                "policy_data/weak",
+                base / "weak",
+                {
+                    "source": str(video_root),
+                    "labelled": str(demos["labelled_train"]),
+                    "ft_steps": r.weak_ft_steps,
+                    "num_frames": r.kisa_num_frames,
+                    "image_size": r.kisa_image_size,
+                    "seed": r.seed,
+                    "align_to_task": r.align_to_task,
+                },
+            ),
+            annotate_weak,
+        )
+    return out
+
+
+def needed_variants(methods: list[str]) -> set[str]:
+    """The policy-data variants the given methods train on."""
+    from kisa_lerobot.study.policy_training import METHODS
+
+    return {METHODS[m][2] for m in methods}

@@ -120,21 +120,34 @@ def test_streaming_and_learning_rate_flags(tmp_path):
         cmd("lcbc", streaming=True)
 
 
-def test_kisa_camera_key_and_motion_reach_the_demos_and_kisa(tmp_path, monkeypatch):
-    import importlib.util
-    import sys
+def test_presets_override_one_base_and_flags_override_presets():
+    from kisa_lerobot.study.config import BASE, PRESETS, StudyConfig, resolve
 
-    from study_helpers import RECIPE
+    assert PRESETS["quick"] == {} and all(set(p) <= set(BASE) for p in PRESETS.values())
+    ci = resolve(StudyConfig(preset="ci", output_dir="x"))
+    assert (
+        ci.policy_steps == PRESETS["ci"]["policy_steps"]
+        and ci.policy_lr_schedule == BASE["policy_lr_schedule"]
+    )
+    # a flag wins even when it repeats the base's value
+    assert (
+        resolve(StudyConfig(preset="ci", policy_steps=BASE["policy_steps"])).policy_steps
+        == BASE["policy_steps"]
+    )
+    assert resolve(StudyConfig(preset="full")).policy_dropout is None  # the policies' own default
+    with pytest.raises(ValueError, match="--preset must be one of"):
+        resolve(StudyConfig(preset="huge"))
 
-    spec = importlib.util.spec_from_file_location("train_lisa_kisa", RECIPE)
-    recipe = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, spec.name, recipe)  # dataclasses look their module up there
-    spec.loader.exec_module(recipe)
+
+def test_kisa_camera_key_and_motion_reach_the_demos_and_kisa(tmp_path):
+    from kisa_lerobot.study.config import StudyConfig, resolve
+    from kisa_lerobot.study.pipeline import demo_config, kisa_train_config
+
     both = "observation.images.static+observation.images.gripper"
     demos = {"labelled_train": tmp_path / "t", "labelled_test": tmp_path / "v"}
     for camera_key, gripper, motion in ((None, False, None), (both, True, True)):
-        r = recipe.resolve(recipe.StudyConfig(preset="ci", kisa_camera_key=camera_key, kisa_motion=motion))
-        assert recipe._demo_config(r, "labelled", tmp_path, 0, 1, 1).gripper_camera is gripper
-        train = recipe._train_config(r, demos, tmp_path / "kisa", tmp_path / "cache")
+        r = resolve(StudyConfig(preset="ci", kisa_camera_key=camera_key, kisa_motion=motion))
+        assert demo_config(r, "labelled", tmp_path, 0, 1, 1).gripper_camera is gripper
+        train = kisa_train_config(r, demos, tmp_path / "kisa", tmp_path / "cache")
         assert train.camera_key == (camera_key or "observation.images.static")
         assert train.motion is bool(motion)  # off in the preset, on when asked

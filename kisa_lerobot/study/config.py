@@ -1,0 +1,244 @@
+"""The policy study's configuration: one base config, presets as small sets of overrides of it.
+
+``BASE`` holds every count and setting the stages read; it is the ``quick`` preset, the README's
+main job. A preset (``PRESETS``) names only what it changes. On the command line (``StudyConfig``,
+parsed by draccus) every such field defaults to ``None``, meaning "the preset's value", so any of them
+can be overridden (``--preset ci --policy_steps=5``). ``resolve`` applies base, preset and flags in that
+order and checks the result before any stage runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
+
+BASE: dict[str, Any] = dict(
+    labelled_episodes=48,
+    labelled_val_episodes=12,
+    policy_episodes=100,
+    min_tasks=2,
+    max_tasks=5,
+    task_set="articulated",
+    demo_perturb=0.0,
+    demo_video_codec="libsvtav1",
+    static_size=64,
+    demo_workers=2,
+    kisa_steps=150,
+    kisa_lr=1e-3,
+    kisa_lr_schedule="constant",
+    kisa_peak_criterion="f1",
+    kisa_batch_size=8,
+    kisa_width=128,
+    kisa_layers=2,
+    kisa_heads=4,
+    kisa_image_size=64,
+    kisa_num_frames=50,
+    kisa_motion=False,
+    kisa_camera_key="observation.images.static",
+    align_to_task=True,
+    weak_ft_steps=300,
+    policy_seeds=3,
+    policy_steps=600,
+    policy_batch_size=64,
+    policy_lr=3e-3,
+    skill_predictor_lr=1e-3,
+    train_streaming=True,
+    train_full_shuffle=True,
+    policy_dropout=0.0,
+    policy_lr_schedule="cosine",
+    policy_action_history=False,
+    lisa_instruction_view="clauses",
+    train_jobs=2,
+    train_num_workers=1,
+    eval_chains=12,
+    eval_envs=2,
+)
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # the test: every stage runs once, at counts that only check the plumbing
+    "ci": dict(
+        labelled_episodes=3,
+        labelled_val_episodes=1,
+        policy_episodes=3,
+        max_tasks=3,
+        demo_workers=1,
+        kisa_steps=8,
+        kisa_lr=3e-3,
+        kisa_batch_size=4,
+        kisa_width=32,
+        kisa_layers=1,
+        kisa_heads=2,
+        kisa_num_frames=30,
+        weak_ft_steps=20,
+        policy_seeds=1,
+        policy_steps=2,
+        policy_batch_size=8,
+        policy_lr=1e-3,
+        eval_chains=2,
+    ),
+    "quick": {},
+    # paper-like counts and the paper's training settings (GPU if present)
+    "full": dict(
+        labelled_episodes=200,
+        labelled_val_episodes=40,
+        policy_episodes=1000,
+        max_tasks=10,
+        task_set="all",
+        static_size=128,
+        kisa_steps=2000,
+        kisa_lr=1e-4,
+        kisa_batch_size=32,
+        kisa_width=256,
+        kisa_image_size=112,
+        kisa_num_frames=100,
+        weak_ft_steps=2000,
+        policy_steps=20000,
+        policy_batch_size=128,
+        policy_lr=1e-4,
+        skill_predictor_lr=1e-5,
+        train_streaming=False,
+        train_full_shuffle=False,
+        policy_dropout=None,
+        policy_lr_schedule="constant",
+        policy_action_history=True,
+        lisa_instruction_view="tokens",
+        train_jobs=1,
+        train_num_workers=4,
+        eval_chains=1000,
+    ),
+}
+
+
+@dataclass
+class StudyConfig:
+    preset: str = "quick"
+    """ci (the test), quick (the README's main job, minutes on 2 cores) or full (paper-like counts)."""
+    output_dir: str | None = None
+    """Default: outputs/lisa_kisa_study/<preset>."""
+    seed: int = 0
+    """Base seed: demos, KISA, the weak annotator; policy seeds are 0..policy_seeds-1."""
+    methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
+    instruction_mode: str = "chain"
+    """chain (the chain's instruction once, as the demos are labelled) or subtask (CALVIN's original)."""
+    eval_seed: int = 1000
+    device: str = "auto"
+    """auto = CUDA when available (KISA and lerobot-train), else CPU; evaluation runs on CPU."""
+    torch_threads: int = 2
+    progress: bool = True
+    # --- counts and settings; None = the preset's value (BASE, then PRESETS[preset])
+    labelled_episodes: int | None = None
+    labelled_val_episodes: int | None = None
+    policy_episodes: int | None = None
+    min_tasks: int | None = None
+    max_tasks: int | None = None
+    task_set: str | None = None
+    """Playtable tasks of the demos and the evaluation chains: "all" (CALVIN's 34, the full preset) or
+    "articulated" (the 8 drawer / sliding-door / switch / button tasks, the small presets)."""
+    demo_perturb: float | None = None
+    """DART-style demos (DemoConfig.perturb_actions): the experts execute N(0, this)-perturbed moves and
+    the demos record the clean action, so policies see corrections from off-path states."""
+    demo_video_codec: str | None = None
+    """The demos' camera codec (DemoConfig.video_codec): "libsvtav1" (LeRobot's default) or "h264"."""
+    static_size: int | None = None
+    demo_workers: int | None = None
+    kisa_steps: int | None = None
+    kisa_lr: float | None = None
+    """AdamW lr of KISA (paper 1e-4; the small presets use more to converge in few steps)."""
+    kisa_lr_schedule: str | None = None
+    """KISA's --loop.lr_schedule: 'constant' (paper, every preset) or 'cosine' (decay to 0 over
+    kisa_steps)."""
+    kisa_peak_criterion: str | None = None
+    """How KISA's peak parameters are chosen on the labelled validation demos (--peak_search.criterion):
+    'f1' (keyframe F1@100, every preset) or 'f1_top1' (mean of F1@100 and per-frame top-1, which
+    cuts the labels into more, shorter segments)."""
+    kisa_batch_size: int | None = None
+    kisa_width: int | None = None
+    kisa_layers: int | None = None
+    kisa_heads: int | None = None
+    kisa_image_size: int | None = None
+    kisa_num_frames: int | None = None
+    kisa_motion: bool | None = None
+    """KISA's temporal module also reads each frame's change since the previous one (kisa-train
+    --motion; off in every preset, as in the paper: better labels, no policy gain at the small
+    presets' budget)."""
+    kisa_camera_key: str | None = None
+    """The camera(s) KISA and the weak annotator watch; several joined with '+', e.g.
+    "observation.images.static+observation.images.gripper" (the demos then also render the gripper
+    camera; better library-wide labels at some minutes more per run, no policy gain in the small
+    presets)."""
+    align_to_task: bool | None = None
+    """KISA and the weak annotator label each policy demo's segments with the skills its chain
+    instruction names, in order, and only place the boundaries (kisa-annotate --align_to_task; every
+    preset). False: the paper's setting, skills chosen from the whole library by the confidence peaks.
+    results.md also reports an instruction-only reference (the same alignment with no similarities,
+    segment lengths from the labelled demos' durations alone)."""
+    weak_ft_steps: int | None = None
+    policy_seeds: int | None = None
+    policy_steps: int | None = None
+    policy_batch_size: int | None = None
+    policy_lr: float | None = None
+    """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 3e-3, decayed, to learn in few steps)."""
+    skill_predictor_lr: float | None = None
+    """LISA's skill-predictor lr (paper 1e-5, i.e. 10x below the policy's; the small presets use 1e-3,
+    since at 1e-5 the high level barely moves in a few hundred steps)."""
+    policy_lr_schedule: str | None = None
+    """'constant' (paper) or 'cosine' (decay over the run to 0; --policy.lr_schedule). The small presets
+    decay, which is what makes a short CPU run usable."""
+    policy_action_history: bool | None = None
+    """Past actions as decision-transformer tokens (paper: True). The small presets use False: with
+    few demos the model copies its previous action."""
+    lisa_instruction_view: str | None = None
+    """What every LISA variant's skill predictor reads of the chain instruction: 'tokens' (paper) or
+    'clauses' (one MiniLM embedding per clause; --policy.instruction_view). LCBC is unchanged."""
+    train_streaming: bool | None = None
+    """lerobot-train --dataset.streaming (small presets: much cheaper data loading on CPU, local shuffle)."""
+    train_full_shuffle: bool | None = None
+    """With streaming: LeRobot's shuffle buffer holds the whole policy dataset, so batches are uniform
+    draws instead of the last few episodes read (kisa_lerobot.study.shuffle_buffer; CPU runs only)."""
+    policy_dropout: float | None = None
+    """Transformer dropout of LCBC and LISA (the full preset: None, the policies' own 0.1, paper). The
+    small presets use 0, which their short runs fit better."""
+    train_jobs: int | None = None
+    train_num_workers: int | None = None
+    eval_chains: int | None = None
+    eval_envs: int | None = None
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """The config with base, preset and flags applied: every field set (``values`` by name)."""
+
+    values: dict[str, Any]
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self.values[name]
+        except KeyError as e:
+            raise AttributeError(name) from e
+
+
+def resolve(cfg: StudyConfig) -> Resolved:
+    if cfg.preset not in PRESETS:
+        raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {cfg.preset!r}.")
+    unknown = [m for m in cfg.methods if m not in ALL_METHODS]
+    if unknown or not cfg.methods:
+        raise ValueError(f"--methods must be a non-empty subset of {ALL_METHODS}, got {cfg.methods}.")
+    if cfg.instruction_mode not in ("chain", "subtask"):
+        raise ValueError(f"--instruction_mode must be chain or subtask, got {cfg.instruction_mode!r}.")
+    preset = {**BASE, **PRESETS[cfg.preset]}
+    values = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+    for k, v in preset.items():
+        if values[k] is None:
+            values[k] = v
+    values["output_dir"] = str(Path(cfg.output_dir or f"outputs/lisa_kisa_study/{cfg.preset}").resolve())
+    from kisa_lerobot.sim.playtable.tasks import task_set
+
+    task_set(values["task_set"])  # an unknown --task_set fails before any stage runs
+    if values["device"] == "auto":
+        import torch
+
+        values["device"] = "cuda" if torch.cuda.is_available() else "cpu"
+    return Resolved(values)

@@ -1,0 +1,359 @@
+"""The policy study's stages, a to f, and ``run``, which strings them together.
+
+Each stage writes under the study's output folder, records its config in ``stage_config.json``
+beside its outputs and a ``.done`` marker last (``kisa_lerobot.study.stages``); a rerun skips
+finished stages and refuses to mix configs:
+
+  a. demos/labelled, demos/policy, eval_chains: Playtable demonstrations with ground truth — a
+     labelled set (train + held-out val) for KISA, a larger set for the policies (disjoint episode
+     seeds), and the list of 5-task evaluation chains;
+  b. kisa: KISA trained on the labelled set (``kisa_lerobot.pipeline.training.run_training``);
+  c. policy_data/{ground_truth,kisa,weak}: state-only copies of the policy demos whose skill
+     columns come from the oracle, KISA and the weak annotator (``kisa_lerobot.study.policy_data``);
+  d. policies/<method>/seed<k>: LCBC, LISA (vq), LISA+weak, LISA+KISA, LISA+GT with ``lerobot-train``;
+  e. eval/<method>/seed<k>: all on the same chains and env seeds, CALVIN protocol (5-chains);
+  f. results: results.md (Table-4 style, mean ± std over seeds), results.csv, results.png.
+
+How the small presets train, and why (figures in docs/results.md): policies read state-only copies
+of the demos (no cameras, no language rows) through ``--dataset.streaming=true``, far cheaper per
+sample on a CPU than LeRobot's map-style dataset; LeRobot's streaming shuffle buffer is made to hold
+the whole policy dataset (``--train_full_shuffle``, ``kisa_lerobot.study.shuffle_buffer``), since its
+1000-frame default draws each batch from the last few episodes read; dropout 0, a cosine lr decay
+from 3e-3 and a state-only history (with few demos a decision transformer that sees its past actions
+copies them). On a CPU all runs of a stage go through one warm server
+(``kisa_lerobot.study.warm_train``) that imports LeRobot and MiniLM once and forks a child per run
+calling LeRobot's own ``lerobot_train.main()`` with the recorded argv. The small presets use
+Playtable's 8 articulated tasks: tens of demos cannot teach a policy all 34.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from kisa_lerobot.study.config import Resolved, StudyConfig, resolve
+from kisa_lerobot.study.policy_data import needed_variants, stage_policy_data
+from kisa_lerobot.study.stages import Stage, run_stage
+
+
+def demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test: int):
+    from kisa_lerobot.encoders.embed import split_camera_key
+    from kisa_lerobot.sim.playtable.demos import GRIPPER_KEY, DemoConfig, balanced_shard_size
+
+    return DemoConfig(
+        output_dir=str(out),
+        repo_id=f"local/playtable_{name}",
+        train_episodes=train,
+        test_episodes=test,
+        min_tasks=r.min_tasks,
+        max_tasks=r.max_tasks,
+        task_set=r.task_set,
+        perturb_actions=r.demo_perturb,
+        seed=seed,
+        static_size=r.static_size,
+        video_codec=r.demo_video_codec,
+        gripper_camera=GRIPPER_KEY in split_camera_key(r.kisa_camera_key),
+        shard_size=balanced_shard_size([train, test], max(1, r.demo_workers)),
+        workers=r.demo_workers,
+        contact_sheet=True,
+    )
+
+
+def stage_demos(r: Resolved, root: Path) -> dict[str, Path]:
+    """a. Labelled (KISA train + val) and policy demos; episode seeds come from disjoint streams
+    (base seeds 2s and 2s+1 through numpy's SeedSequence), so no episode appears in both."""
+    from kisa_lerobot.sim.playtable.demos import generate_demos
+
+    out = {}
+    for name, seed, train, test in (
+        ("labelled", 2 * r.seed, r.labelled_episodes, r.labelled_val_episodes),
+        ("policy", 2 * r.seed + 1, r.policy_episodes, 0),
+    ):
+        d = root / "demos" / name
+        cfg = demo_config(r, name, d / "data", seed, train, test)
+        res = run_stage(Stage(f"demos/{name}", d, asdict(cfg)), lambda cfg=cfg: _paths(generate_demos(cfg)))
+        out.update({f"{name}_{k}": Path(v) for k, v in res.items()})
+    return out
+
+
+def _paths(d: dict) -> dict[str, str]:
+    return {k: str(v) for k, v in d.items()}
+
+
+def stage_chains(r: Resolved, root: Path) -> Path:
+    from kisa_lerobot.sim.playtable.chains import sample_chains
+    from kisa_lerobot.sim.playtable.tasks import task_set
+    from kisa_lerobot.study.rollout import save_chains
+
+    d = root / "eval_chains"
+    conf = {"num_chains": r.eval_chains, "seed": r.eval_seed, "length": 5, "task_set": r.task_set}
+
+    def work():
+        chains = sample_chains(r.eval_chains, r.eval_seed, 5, tasks=task_set(r.task_set))
+        path = save_chains(chains, d / "chains.json")
+        return {"chains": str(path)}
+
+    return Path(run_stage(Stage("eval_chains", d, conf), work)["chains"])
+
+
+def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
+    from kisa_lerobot.pipeline.predict import PeakSearchConfig
+    from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
+
+    steps = r.kisa_steps
+    return TrainConfig(
+        dataset_root=str(demos["labelled_train"]),
+        val_root=str(demos["labelled_test"]),
+        output_dir=str(out),
+        cache_dir=str(cache),
+        camera_key=r.kisa_camera_key,
+        image_size=r.kisa_image_size,
+        num_frames=r.kisa_num_frames,
+        num_layers=r.kisa_layers,
+        num_heads=r.kisa_heads,
+        width=r.kisa_width,
+        motion=r.kisa_motion,
+        peak_search=PeakSearchConfig(criterion=r.kisa_peak_criterion),
+        loop=LoopConfig(
+            steps=steps,
+            batch_size=r.kisa_batch_size,
+            lr=r.kisa_lr,
+            lr_schedule=r.kisa_lr_schedule,
+            seed=r.seed,
+            val_every=max(1, steps // 4),
+            save_every=max(1, steps // 2),
+            progress=r.progress,
+        ),
+        device=r.device,
+    )
+
+
+class Encoders:
+    """The frozen backbones, loaded once and only if a stage needs them."""
+
+    def __init__(self, r: Resolved):
+        self.r = r
+        self._vision = self._text = None
+
+    @property
+    def vision(self):
+        if self._vision is None:
+            from kisa_lerobot.encoders import make_vision_encoder
+
+            self._vision = make_vision_encoder(
+                "efficientnet-lite0", image_size=self.r.kisa_image_size, device=self.r.device
+            )
+        return self._vision
+
+    @property
+    def text(self):
+        if self._text is None:
+            from kisa_lerobot.encoders import make_text_encoder
+
+            self._text = make_text_encoder("minilm", device=self.r.device)
+        return self._text
+
+
+def stage_kisa(r: Resolved, root: Path, demos: dict[str, Path], enc: Encoders) -> Path:
+    """b. Train KISA on the labelled demos (validation = their held-out split)."""
+    from kisa_lerobot.pipeline.checkpoint import CONFIG_FILE
+    from kisa_lerobot.pipeline.training import run_training, summarize
+
+    d = root / "kisa"
+    ckpt = d / "checkpoint"
+    cfg = kisa_train_config(r, demos, ckpt, root / "embedding_cache")
+
+    def work():
+        cfg.resume = (ckpt / CONFIG_FILE).is_file()  # an interrupted run continues from its last save
+        if not cfg.resume and ckpt.exists():
+            shutil.rmtree(ckpt)
+        result = run_training(cfg, enc.vision, enc.text)
+        print(summarize(result))
+        last = result.history[-1] if result.history else {}
+        return {"checkpoint": str(ckpt), "step": result.step, "last": last}
+
+    conf = json.loads(json.dumps(asdict(cfg), default=str))
+    conf.pop("resume", None)
+    return Path(run_stage(Stage("kisa", d, conf), work)["checkpoint"])
+
+
+def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, dict[int, Path]]:
+    """d. Every (method, seed) with lerobot-train; finished runs are skipped."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from kisa_lerobot.study.policy_training import METHODS, PolicyRun, train_runs, train_runs_warm
+
+    runs, stages, out = [], {}, {m: {} for m in r.methods}
+    for m in r.methods:
+        variant = data[METHODS[m][2]]
+        for seed in range(r.policy_seeds):
+            d = root / "policies" / m / f"seed{seed}"
+            run = PolicyRun(
+                method=m,
+                seed=seed,
+                dataset_root=Path(variant["root"]),
+                repo_id=variant["repo_id"],
+                output_dir=d / "train",
+                steps=r.policy_steps,
+                batch_size=r.policy_batch_size,
+                device=r.device,
+                log_freq=max(1, min(50, r.policy_steps // 4)),
+                num_workers=r.train_num_workers,
+                lr=r.policy_lr,
+                skill_predictor_lr=r.skill_predictor_lr,
+                streaming=r.train_streaming,
+                action_history=r.policy_action_history,
+                instruction_view=r.lisa_instruction_view,
+                dropout=r.policy_dropout,
+                lr_schedule=r.policy_lr_schedule,
+                shuffle_buffer=(
+                    LeRobotDatasetMetadata(variant["repo_id"], root=variant["root"]).total_frames
+                    if r.train_full_shuffle
+                    else None
+                ),
+            )
+            conf = {"command": run.command()[1:], "shuffle_buffer": run.shuffle_buffer}
+            stage = Stage(f"policies/{m}/seed{seed}", d, conf)
+            out[m][seed] = run.pretrained_dir
+            if stage.is_done():
+                print(f"[skip] {stage.name}: done ({d})")
+                continue
+            stage.record_start()
+            runs.append(run)
+            stages[(m, seed)] = stage
+    if runs:
+        print(f"[run ] {len(runs)} lerobot-train runs, {r.train_jobs} at a time")
+
+        def done(run, seconds):
+            stages[(run.method, run.seed)].mark_done(
+                {"pretrained_model": str(run.pretrained_dir), "train_s": round(seconds, 1)}
+            )
+
+        launch = train_runs_warm if r.device == "cpu" else train_runs
+        launch(runs, jobs=r.train_jobs, threads_per_job=1, on_done=done, progress=r.progress)
+    return out
+
+
+def stage_eval(r: Resolved, root: Path, chains_path: Path, ckpts: dict[str, dict[int, Path]]) -> dict:
+    """e. Every checkpoint on the same chains and env seeds, in one vector env."""
+    from kisa_lerobot.study.rollout import evaluate_checkpoint, load_chains, make_rollout_env
+
+    chains = load_chains(chains_path)
+    todo, files = [], {m: {} for m in ckpts}
+    for m, per_seed in ckpts.items():
+        for seed, ckpt in per_seed.items():
+            d = root / "eval" / m / f"seed{seed}"
+            conf = {
+                "checkpoint": str(ckpt),
+                "chains": str(chains_path),
+                "num_chains": len(chains),
+                "env_seed": r.eval_seed,
+                "instruction_mode": r.instruction_mode,
+            }
+            stage = Stage(f"eval/{m}/seed{seed}", d, conf)
+            files[m][seed] = d / "result.json"
+            if stage.is_done():
+                print(f"[skip] {stage.name}: done")
+            else:
+                todo.append((stage, ckpt, files[m][seed]))
+    if todo:
+        vec = make_rollout_env(min(r.eval_envs, len(chains)), 5, r.instruction_mode)
+        try:
+            for stage, ckpt, path in todo:
+                print(f"[run ] {stage.name}")
+                stage.record_start()
+                res = evaluate_checkpoint(ckpt, vec, chains, seed=r.eval_seed, progress=r.progress)
+                res.to_json(path)
+                stage.mark_done({"avg_len": res.avg_len, "success_at": res.success_at, "wall_s": res.wall_s})
+                print(f"       {res.summary()}")
+        finally:
+            vec.close()
+    return files
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str, Path]:
+    """f. Table-4-style markdown + CSV and a bar plot (rebuilt whenever its inputs change)."""
+    from kisa_lerobot.study.policy_training import METHOD_LABELS
+    from kisa_lerobot.study.results import bar_plot, markdown_table, summarise_methods, write_csv
+
+    d = root / "results"
+    conf = {"eval_files": {m: {str(s): [str(p), _sha256(p)] for s, p in v.items()} for m, v in files.items()}}
+
+    def work():
+        labels = dict(METHOD_LABELS)
+        if r.align_to_task:
+            labels["lisa_weak"] = "LISA+weak (FT-, aligned)"
+        summaries = summarise_methods(files, labels)
+        quality = {k: v.get("quality") for k, v in data.items() if v.get("quality")}
+        if data.get("kisa", {}).get("quality_instruction_only"):
+            quality["instruction order + durations only, no vision"] = data["kisa"][
+                "quality_instruction_only"
+            ]
+        notes = [
+            f"preset `{r.preset}`: {r.policy_episodes} policy demos, {r.labelled_episodes} labelled demos for KISA, "
+            f"{r.policy_steps} lerobot-train steps x batch {r.policy_batch_size}, {r.eval_chains} chains of 5 "
+            f"({r.instruction_mode} instructions), env seed {r.eval_seed}; mean ± sample std over "
+            f"{r.policy_seeds} policy seed(s).",
+        ]
+        if r.align_to_task:
+            notes.append(
+                "KISA and the weak annotator aligned to each demo's chain instruction (--align_to_task): "
+                "the instruction names the segments and their order, the annotator places the boundaries."
+            )
+        for k, q in quality.items():
+            notes.append(
+                f"annotation quality of `{k}` on the policy demos: F1@100 {q.get('f1_100', float('nan')):.3f}, "
+                f"number error {q.get('number_error', float('nan')):.2f}, top-1 {q.get('top1', float('nan')):.3f}"
+            )
+        text = markdown_table(summaries, "Playtable, CALVIN protocol (Table 4 style)", notes)
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "results.md").write_text(text, encoding="utf-8")
+        write_csv(summaries, d / "results.csv")
+        bar_plot(summaries, d / "results.png")
+        print(text)
+        return {"md": str(d / "results.md"), "csv": str(d / "results.csv"), "png": str(d / "results.png")}
+
+    return {k: Path(v) for k, v in run_stage(Stage("results", d, conf), work).items()}
+
+
+def run(cfg: StudyConfig) -> dict[str, Path]:
+    import torch
+
+    r = resolve(cfg)
+    torch.set_num_threads(r.torch_threads)
+    logging.basicConfig(level=logging.WARNING)
+    root = Path(r.output_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "study_config.json").write_text(json.dumps(r.values, indent=2) + "\n", encoding="utf-8")
+    t0, wall = time.time(), {}
+    enc = Encoders(r)
+
+    def timed(name, fn, *a):
+        t = time.time()
+        out = fn(*a)
+        wall[name] = round(time.time() - t, 1)
+        return out
+
+    demos = timed("demos", stage_demos, r, root)
+    chains = timed("eval_chains", stage_chains, r, root)
+    needed = needed_variants(r.methods)
+    kisa = timed("kisa", stage_kisa, r, root, demos, enc) if "kisa" in needed else None
+    data = timed("policy_data", stage_policy_data, r, root, demos, kisa, enc)
+    ckpts = timed("policies", stage_policies, r, root, data)
+    files = timed("eval", stage_eval, r, root, chains, ckpts)
+    results = timed("results", stage_results, r, root, files, data)
+    wall["total"] = round(time.time() - t0, 1)
+    (root / "wall_times.json").write_text(json.dumps(wall, indent=2) + "\n", encoding="utf-8")
+    print(f"wall time per stage (s, this invocation): {wall}")
+    print(f"results: {results['md']}  {results['csv']}  {results['png']}")
+    return results
