@@ -13,7 +13,7 @@ those skills in that order and KISA only places their boundaries.
 from dataclasses import dataclass
 from pathlib import Path
 
-import draccus
+from kisa_lerobot.cli import ConfigError, OutputExistsError, command
 
 
 @dataclass
@@ -38,17 +38,24 @@ class AnnotateConfig:
 
 
 def run(cfg: AnnotateConfig) -> Path:
-    from kisa_lerobot.data import SkillLibrary, open_dataset
-    from kisa_lerobot.pipeline.annotator import KisaAnnotator
-
+    # every check that needs no model comes first, before torch and LeRobot are even imported
     output_dir = Path(cfg.output_dir)
     if output_dir.exists() and not cfg.overwrite:
-        raise FileExistsError(
+        raise OutputExistsError(
             f"{output_dir} already exists; choose another output_dir or pass --overwrite=true."
         )
     if cfg.push_to_hub and not cfg.repo_id:
-        raise ValueError("--push_to_hub=true needs --repo_id=<user>/<name> for the annotated dataset.")
+        raise ConfigError("--push_to_hub=true needs --repo_id=<user>/<name> for the annotated dataset.")
+    from kisa_lerobot.data import SkillLibrary
+    from kisa_lerobot.data.dataset_io import read_local_info
+
+    if cfg.dataset_root is not None:
+        read_local_info(cfg.dataset_root)
     library = SkillLibrary.load(cfg.skill_library) if cfg.skill_library else None  # bad file: fail first
+
+    from kisa_lerobot.data import open_dataset
+    from kisa_lerobot.pipeline.annotator import KisaAnnotator
+
     annotator = KisaAnnotator.from_pretrained(cfg.checkpoint, device=cfg.device)
     dataset = open_dataset(cfg.dataset_repo_id, root=cfg.dataset_root)
     return annotator.annotate_dataset(
@@ -66,7 +73,7 @@ def run(cfg: AnnotateConfig) -> Path:
     )
 
 
-@draccus.wrap()
+@command("kisa-annotate")
 def main(cfg: AnnotateConfig) -> None:
     path = run(cfg)
     print(f"annotated dataset: {path}")

@@ -7,12 +7,11 @@ Writes table.md, table.csv, results.json, per-seed checkpoints and per-episode p
 ``kisa_lerobot.pipeline.evaluation``).
 """
 
-import draccus
-
+from kisa_lerobot.cli import command
 from kisa_lerobot.pipeline.evaluation import EvalConfig, run_evaluation
 
 
-@draccus.wrap()
+@command("kisa-eval")
 def main(cfg: EvalConfig) -> None:
     out = run_evaluation(cfg)
     print((out["output_dir"] / "table.md").read_text(encoding="utf-8"))

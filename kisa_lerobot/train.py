@@ -6,12 +6,11 @@
 The logic lives in ``kisa_lerobot.pipeline.training``; this module only parses the draccus config.
 """
 
-import draccus
-
+from kisa_lerobot.cli import command
 from kisa_lerobot.pipeline.training import TrainConfig, run_training, summarize
 
 
-@draccus.wrap()
+@command("kisa-train")
 def main(cfg: TrainConfig) -> None:
     result = run_training(cfg)
     print(summarize(result))

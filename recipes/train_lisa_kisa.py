@@ -18,14 +18,15 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported: headless rendering
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # everything is local; never wait on the hub
 
+from kisa_lerobot.cli import command  # noqa: E402
+from kisa_lerobot.study.config import StudyConfig  # noqa: E402
 
-def main() -> None:
-    import draccus
 
-    from kisa_lerobot.study.config import StudyConfig
+@command("train_lisa_kisa.py")
+def main(cfg: StudyConfig) -> None:
     from kisa_lerobot.study.pipeline import run
 
-    run(draccus.parse(StudyConfig))
+    run(cfg)
 
 
 if __name__ == "__main__":

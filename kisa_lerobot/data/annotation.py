@@ -13,10 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kisa_lerobot.cli import UserError
 from kisa_lerobot.data.columns import UNKNOWN_SKILL
 
 
-class AnnotationError(ValueError):
+class AnnotationError(UserError, ValueError):
     """An episode annotation is inconsistent; the message names the episode and the problem."""
 
 

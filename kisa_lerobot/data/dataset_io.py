@@ -8,23 +8,26 @@ project runs.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from kisa_lerobot.cli import UserError
+
 VIDEO_BACKEND = "pyav"
 
 
-class CameraKeyError(KeyError):
+class CameraKeyError(UserError, KeyError):
     """The requested camera is not in the dataset; the message lists the cameras it has."""
 
     def __str__(self) -> str:  # KeyError quotes its argument; show the message as written
         return str(self.args[0]) if self.args else ""
 
 
-class DatasetNotFoundError(FileNotFoundError):
+class DatasetNotFoundError(UserError, FileNotFoundError):
     """Neither a local dataset root nor a usable repo id was given."""
 
 
@@ -47,6 +50,24 @@ class EpisodeData:
     length: int
 
 
+def read_local_info(root: str | Path) -> dict:
+    """``meta/info.json`` of a local dataset, read as JSON without LeRobot: cheap enough for a command
+    to check its inputs (root, camera keys) before it loads any model."""
+    path = Path(root) / "meta" / "info.json"
+    if not path.is_file():
+        raise DatasetNotFoundError(
+            f"{Path(root)} is not a LeRobot dataset (no meta/info.json); pass the folder that contains "
+            "meta/, data/ and videos/, or a hub repo id without root."
+        )
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def local_camera_keys(root: str | Path) -> list[str]:
+    """Camera features (video or image) declared in a local dataset's ``meta/info.json``."""
+    features = read_local_info(root).get("features", {})
+    return [k for k, f in features.items() if f.get("dtype") in ("video", "image")]
+
+
 def open_dataset(repo_id: str | None = None, root: str | Path | None = None, **kw):
     """Open a LeRobot dataset from a local ``root`` (offline) or from a hub ``repo_id``.
 
@@ -60,11 +81,7 @@ def open_dataset(repo_id: str | None = None, root: str | Path | None = None, **k
         raise ValueError("kisa-lerobot decodes videos with PyAV only; drop the video_backend argument.")
     if root is not None:
         root = Path(root)
-        if not (root / "meta" / "info.json").is_file():
-            raise DatasetNotFoundError(
-                f"{root} is not a LeRobot dataset (no meta/info.json); pass the folder that contains "
-                "meta/, data/ and videos/, or a hub repo id without root."
-            )
+        read_local_info(root)  # DatasetNotFoundError instead of LeRobot creating the folder
         if repo_id is None:
             repo_id = f"local/{root.name}"
     elif repo_id is None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kisa_lerobot.cli import UserError
 from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment
 from kisa_lerobot.data.columns import KEYFRAME, SKILL_CONFIDENCE, SKILL_INDEX, SKILLS_META_FILE, UNKNOWN_SKILL
 from kisa_lerobot.data.skill_library import SkillLibrary, SkillLibraryError
@@ -27,7 +28,7 @@ from kisa_lerobot.data.skill_library import SkillLibrary, SkillLibraryError
 SUBTASK_STYLE = "subtask"
 
 
-class NoAnnotationsError(ValueError):
+class NoAnnotationsError(UserError, ValueError):
     """The dataset carries neither our columns nor subtask rows."""
 
 

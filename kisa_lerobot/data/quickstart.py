@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import draccus
+from kisa_lerobot.cli import command
 
 
 @dataclass
@@ -78,7 +78,7 @@ def run(cfg: QuickstartConfig) -> dict:
     return summary
 
 
-@draccus.wrap()
+@command("kisa-quickstart")
 def main(cfg: QuickstartConfig) -> None:
     summary = run(cfg)
     print("\n=== kisa-lerobot quickstart ===")

@@ -18,10 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from kisa_lerobot.cli import UserError
+
 SKILL_LIBRARY_VERSION = 1
 
 
-class SkillLibraryError(ValueError):
+class SkillLibraryError(UserError, ValueError):
     """A skill library is malformed; the message names the problem and how to fix it."""
 
 

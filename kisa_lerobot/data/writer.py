@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from kisa_lerobot.cli import ConfigError, OutputExistsError, UserError
 from kisa_lerobot.data.annotation import EpisodeAnnotation
 from kisa_lerobot.data.columns import (
     ANNOTATION_FEATURES,
@@ -51,7 +52,7 @@ SUBTASK_STYLE = "subtask"
 SUBTASK_ROLE = "assistant"
 
 
-class AnnotationMismatchError(ValueError):
+class AnnotationMismatchError(UserError, ValueError):
     """The annotations do not fit the source dataset (missing episode, wrong length, bad skill)."""
 
 
@@ -137,12 +138,12 @@ def _check_annotations(source, annotations: Mapping[int, EpisodeAnnotation], lib
 def _check_output(source, output_dir: Path, overwrite: bool) -> None:
     src_root = Path(source.root).resolve()
     if output_dir == src_root or output_dir in src_root.parents or src_root in output_dir.parents:
-        raise ValueError(
+        raise ConfigError(
             f"output_dir {output_dir} overlaps the source dataset at {src_root}; the source is never "
             "modified, so write the annotated copy to a separate folder."
         )
     if output_dir.exists() and not overwrite:
-        raise FileExistsError(
+        raise OutputExistsError(
             f"{output_dir} already exists; choose another output_dir or pass overwrite=True to replace it."
         )
 

@@ -21,8 +21,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from kisa_lerobot.cli import UserError
 
-class NonFiniteEmbeddingError(ValueError):
+
+class NonFiniteEmbeddingError(UserError, ValueError):
     """Raised when a backbone returns NaN or Inf features (corrupt weights or input)."""
 
 

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.encoders.base import NonFiniteEmbeddingError, VisionEncoder
 from kisa_lerobot.encoders.cache import CacheKey, EmbeddingCache, dataset_fingerprint
 from kisa_lerobot.encoders.sampling import EmptyEpisodeError, FrameSampling
@@ -36,12 +37,12 @@ def split_camera_key(camera_key: str) -> list[str]:
     """The cameras named by ``camera_key`` (one feature key, or several joined with ``+``)."""
     cams = [c.strip() for c in str(camera_key).split(CAMERA_SEPARATOR)]
     if not camera_key or any(not c for c in cams):
-        raise ValueError(
+        raise ConfigError(
             f"camera_key {camera_key!r} names an empty camera; give one feature key or several joined with "
             f"'{CAMERA_SEPARATOR}', e.g. observation.images.static{CAMERA_SEPARATOR}observation.images.gripper."
         )
     if len(set(cams)) != len(cams):
-        raise ValueError(f"camera_key {camera_key!r} names a camera twice; list each camera once.")
+        raise ConfigError(f"camera_key {camera_key!r} names a camera twice; list each camera once.")
     return cams
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.encoders.base import TextEncoder, VisionEncoder
 
 
@@ -75,9 +76,9 @@ NEEDS_WEIGHTS = {"r3m", "vip", "liv", "clip"}
 
 def _lookup(table: dict, kind: str, name: str, weights) -> Callable:
     if name not in table:
-        raise ValueError(f"unknown {kind} encoder {name!r}; known names: {sorted(table)}")
+        raise ConfigError(f"unknown {kind} encoder {name!r}; known names: {sorted(table)}")
     if name in NEEDS_WEIGHTS and weights is None:
-        raise ValueError(
+        raise ConfigError(
             f"{kind} encoder {name!r} needs weights=PATH to your own weight file or folder: no {name} weights "
             "ship with this project and nothing is downloaded. The encoders that run out of the box are "
             f"{sorted(set(table) - NEEDS_WEIGHTS)}."

@@ -14,8 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kisa_lerobot.cli import UserError
 
-class EmptyEpisodeError(ValueError):
+
+class EmptyEpisodeError(UserError, ValueError):
     """An episode with no frames has nothing to encode or annotate."""
 
 

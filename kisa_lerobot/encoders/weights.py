@@ -15,8 +15,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from kisa_lerobot.cli import UserError
 
-class WeightsMismatchError(ValueError):
+
+class WeightsMismatchError(UserError, ValueError):
     """The weights file does not fit the architecture it was given for."""
 
 

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
+from kisa_lerobot.cli import UserError
 from kisa_lerobot.model.inference import Segmentation
 
 DEFAULT_SEPARATOR = ", then "
@@ -25,7 +26,7 @@ MIN_SEGMENTS_FOR_OWN_PRIOR = 2  # fewer training segments of a skill -> the pool
 MIN_LOG_STD = 0.05
 
 
-class TaskNotInLibraryError(ValueError):
+class TaskNotInLibraryError(UserError, ValueError):
     """An episode's task names a subtask that is not a skill of the library."""
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from kisa_lerobot.cli import ConfigError, OutputExistsError, UserError
 from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment
 from kisa_lerobot.data.dataset_io import episode_task
 from kisa_lerobot.data.skill_library import SkillLibrary
@@ -45,7 +46,7 @@ from kisa_lerobot.pipeline.predict import NativePrediction, segment_from_similar
 from kisa_lerobot.pipeline.streaming import PhaseTimes, TimedVisionEncoder, check_camera
 
 
-class EpisodeTooShortError(ValueError):
+class EpisodeTooShortError(UserError, ValueError):
     """An episode with fewer than 2 frames has no boundary to find."""
 
 
@@ -353,11 +354,11 @@ class KisaAnnotator:
             dataset = open_dataset(None, root=dataset)
         output_dir = Path(output_dir).expanduser().resolve()
         if output_dir.exists() and not overwrite:  # before any decoding
-            raise FileExistsError(
+            raise OutputExistsError(
                 f"{output_dir} already exists; choose another output_dir or pass overwrite=True to replace it."
             )
         if push_to_hub and not (hub_repo_id or repo_id):
-            raise ValueError(
+            raise ConfigError(
                 "push_to_hub needs a repo id: pass repo_id (or hub_repo_id), e.g. 'user/my_dataset'."
             )
         times = times if times is not None else PhaseTimes()

@@ -32,6 +32,7 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from kisa_lerobot.cli import UserError
 from kisa_lerobot.data.skill_library import SkillLibrary
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.encoders.sampling import FrameSampling
@@ -49,7 +50,7 @@ OPTIMIZER_FILE = "optimizer.safetensors"
 OPTIMIZER_JSON = "optimizer.json"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserError, ValueError):
     """A checkpoint folder is missing files or is internally inconsistent."""
 
 
@@ -57,7 +58,7 @@ class CheckpointMismatchError(CheckpointError):
     """The checkpoint does not fit what it is used with (another encoder, another size)."""
 
 
-class SkillLibraryMismatchError(ValueError):
+class SkillLibraryMismatchError(UserError, ValueError):
     """A skill library differs from the one the checkpoint was trained with; the message lists how."""
 
 

@@ -35,6 +35,8 @@ from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
 from kisa_lerobot.baselines.kts import KTSConfig, kts_segment
 from kisa_lerobot.baselines.raw_similarity import raw_similarity_segment
 from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
+from kisa_lerobot.cli import ConfigError, OutputExistsError
+from kisa_lerobot.data.ground_truth import NoAnnotationsError
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior, align_chain, parse_chain
@@ -50,6 +52,7 @@ from kisa_lerobot.pipeline.training import (
     TrainConfig,
     build_encoders,
     make_template,
+    preflight,
     prepare_training_data,
     resolve_device,
     train_kisa,
@@ -133,7 +136,7 @@ def _ablation_config(cfg: TrainConfig, name: str) -> TrainConfig:
         return replace(cfg, loss=replace(cfg.loss, use_history_negatives=False, use_reversal_negatives=False))
     if name == "no_temporal_module":
         return replace(cfg, temporal=False)
-    raise ValueError(f"Unknown ablation {name!r}; choose from {list(ABLATIONS)}.")
+    raise ConfigError(f"Unknown ablation {name!r}; choose from {list(ABLATIONS)}.")
 
 
 def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
@@ -145,13 +148,14 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     for a in cfg.ablations:
         _ablation_config(cfg.train, a)  # unknown names fail before any work
     if not cfg.seeds:
-        raise ValueError("seeds is empty; give at least one training seed, e.g. --seeds='[0,1,2]'.")
+        raise ConfigError("seeds is empty; give at least one training seed, e.g. --seeds='[0,1,2]'.")
     if cfg.ablation_seeds is not None and cfg.ablations and not cfg.ablation_seeds:
-        raise ValueError("ablation_seeds is empty; give at least one seed, or ablations='[]' to skip them.")
+        raise ConfigError("ablation_seeds is empty; give at least one seed, or ablations='[]' to skip them.")
     ablation_seeds = list(cfg.seeds if cfg.ablation_seeds is None else cfg.ablation_seeds)
     out = Path(cfg.output_dir)
     if out.exists() and any(out.iterdir()) and not cfg.overwrite:
-        raise FileExistsError(f"{out} already exists; choose another output_dir or pass --overwrite=true.")
+        raise OutputExistsError(f"{out} already exists; choose another output_dir or pass --overwrite=true.")
+    preflight(cfg.train, cfg.test_root)
     out.mkdir(parents=True, exist_ok=True)
     tcfg = cfg.train
     if tcfg.torch_threads:
@@ -173,7 +177,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         test_ds, test_truth, vision_encoder, tcfg.camera_key, sampling, cache, None, tcfg.loop.progress
     )
     if not test:
-        raise ValueError(f"No usable labelled episode in the test split {cfg.test_root}.")
+        raise NoAnnotationsError(f"No usable labelled episode in the test split {cfg.test_root}.")
     text = data.text_embeddings
     orders = _chain_orders(test_ds, test, data.library, cfg.task_separator) if cfg.task_aligned else None
 

@@ -7,18 +7,27 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 
-from kisa_lerobot.data.dataset_io import CameraKeyError, camera_keys
+from kisa_lerobot.data.dataset_io import CameraKeyError, camera_keys, local_camera_keys
 from kisa_lerobot.encoders.embed import split_camera_key
 
 
 def check_camera(dataset, camera_key: str) -> None:
     """``CameraKeyError`` listing the dataset's cameras when a camera of ``camera_key`` (one key, or
     several joined with ``+``) is not one of them."""
-    keys = camera_keys(dataset)
+    check_camera_keys(camera_keys(dataset), camera_key, f"dataset {dataset.repo_id}")
+
+
+def check_local_camera(root, camera_key: str) -> None:
+    """``check_camera`` on a local dataset folder, from its ``meta/info.json`` alone (no LeRobot import):
+    commands call it before loading their encoders."""
+    check_camera_keys(local_camera_keys(root), camera_key, f"dataset {root}")
+
+
+def check_camera_keys(keys: list[str], camera_key: str, where: str) -> None:
     for cam in split_camera_key(camera_key):
         if cam not in keys:
             raise CameraKeyError(
-                f"Camera {cam!r} is not in dataset {dataset.repo_id}; available camera keys: {keys}. "
+                f"Camera {cam!r} is not in {where}; available camera keys: {keys}. "
                 "Pass one of them, or several joined with '+' (e.g. --camera_key="
                 + ("+".join(keys) if keys else "<none>")
                 + ")."

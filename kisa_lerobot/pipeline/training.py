@@ -24,6 +24,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from kisa_lerobot.cli import ConfigError, OutputExistsError
+from kisa_lerobot.data.ground_truth import NoAnnotationsError
 from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.model.batch import EpisodeBatch
 from kisa_lerobot.model.chain_alignment import DurationPrior
@@ -140,11 +142,11 @@ def train_kisa(
     ``output_dir`` every ``save_every`` steps and at the end (with the peak parameters chosen on
     ``val_eps``). ``resume=True`` continues from the checkpoint in ``output_dir``."""
     if not train_eps:
-        raise ValueError("No training episodes: every episode was unlabelled or too short.")
+        raise NoAnnotationsError("No training episodes: every episode was unlabelled or too short.")
     if loop.lr_schedule not in LR_SCHEDULES:
-        raise ValueError(f"--loop.lr_schedule={loop.lr_schedule!r} is not one of {LR_SCHEDULES}.")
+        raise ConfigError(f"--loop.lr_schedule={loop.lr_schedule!r} is not one of {LR_SCHEDULES}.")
     if not val_eps:
-        raise ValueError(
+        raise ConfigError(
             "No validation episodes: peak parameters are chosen on a held-out split; give val_root or a "
             "val_fraction that leaves at least one labelled episode."
         )
@@ -162,9 +164,7 @@ def train_kisa(
     out_dir = Path(output_dir) if output_dir is not None else None
     if resume:
         if out_dir is None or not (out_dir / CONFIG_FILE).is_file():
-            raise FileNotFoundError(
-                f"resume=true but {out_dir} holds no checkpoint; run without resume first."
-            )
+            raise ConfigError(f"resume=true but {out_dir} holds no checkpoint; run without resume first.")
         prev = load_checkpoint(out_dir, with_optimizer=True)
         _check_resumable(prev, template)
         module.load_state_dict(prev.state_dict)
@@ -392,15 +392,26 @@ def build_encoders(cfg, device: torch.device):
     return vision, text
 
 
+def preflight(cfg: TrainConfig, *roots: str | None) -> None:
+    """Check the local dataset folders and the camera keys before any model is loaded (a user with a
+    typo should not wait for the encoders to find out)."""
+    from kisa_lerobot.pipeline.streaming import check_local_camera
+
+    for root in (cfg.dataset_root, cfg.val_root, *roots):
+        if root is not None:
+            check_local_camera(root, cfg.camera_key)
+
+
 def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> TrainResult:
     """The whole ``kisa-train`` job; encoders can be passed in (tests, evaluation) to avoid reloading."""
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     out_dir = Path(cfg.output_dir)
     if out_dir.exists() and not cfg.resume and any(out_dir.iterdir()):
-        raise FileExistsError(
+        raise OutputExistsError(
             f"{out_dir} already exists; pass resume=true to continue that run or choose another output_dir."
         )
+    preflight(cfg)
     device = resolve_device(cfg.device)
     if vision_encoder is None or text_encoder is None:
         v, t = build_encoders(cfg, device)

@@ -29,6 +29,7 @@ import torch
 from lerobot.lerobot_types import TransitionKey
 from lerobot.processor import ProcessorStep, ProcessorStepRegistry
 
+from kisa_lerobot.cli import UserError
 from kisa_lerobot.data.columns import SKILL_INDEX, SKILLS_META_FILE, UNKNOWN_SKILL
 from kisa_lerobot.data.skill_library import SkillLibrary
 
@@ -40,7 +41,7 @@ STALE_TABLE = "stale"
 """Fingerprint written when the frame index lies outside the step's table (built for another dataset)."""
 
 
-class AnnotationColumnsMissingError(ValueError):
+class AnnotationColumnsMissingError(UserError, ValueError):
     """The dataset lacks the annotation columns or skill library that a policy mode needs."""
 
 

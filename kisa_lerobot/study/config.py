@@ -13,6 +13,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from kisa_lerobot.cli import ConfigError
+
 ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
 
 BASE: dict[str, Any] = dict(
@@ -222,12 +224,12 @@ class Resolved:
 
 def resolve(cfg: StudyConfig) -> Resolved:
     if cfg.preset not in PRESETS:
-        raise ValueError(f"--preset must be one of {sorted(PRESETS)}, got {cfg.preset!r}.")
+        raise ConfigError(f"--preset must be one of {sorted(PRESETS)}, got {cfg.preset!r}.")
     unknown = [m for m in cfg.methods if m not in ALL_METHODS]
     if unknown or not cfg.methods:
-        raise ValueError(f"--methods must be a non-empty subset of {ALL_METHODS}, got {cfg.methods}.")
+        raise ConfigError(f"--methods must be a non-empty subset of {ALL_METHODS}, got {cfg.methods}.")
     if cfg.instruction_mode not in ("chain", "subtask"):
-        raise ValueError(f"--instruction_mode must be chain or subtask, got {cfg.instruction_mode!r}.")
+        raise ConfigError(f"--instruction_mode must be chain or subtask, got {cfg.instruction_mode!r}.")
     preset = {**BASE, **PRESETS[cfg.preset]}
     values = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
     for k, v in preset.items():

@@ -327,9 +327,9 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
 
 
 def run(cfg: StudyConfig) -> dict[str, Path]:
+    r = resolve(cfg)  # a bad flag fails before torch is imported
     import torch
 
-    r = resolve(cfg)
     torch.set_num_threads(r.torch_threads)
     logging.basicConfig(level=logging.WARNING)
     root = Path(r.output_dir)

@@ -21,6 +21,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from kisa_lerobot.cli import UserError
 from kisa_lerobot.sim.playtable.chain_policies import LeRobotPolicyAdapter
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, SymbolicState
 
@@ -28,7 +29,7 @@ INSTRUCTION_MODES = ("chain", "subtask")
 Chain = tuple[SymbolicState, list[str]]
 
 
-class CheckpointNotFoundError(FileNotFoundError):
+class CheckpointNotFoundError(UserError, FileNotFoundError):
     """The folder is not a LeRobot ``pretrained_model`` directory."""
 
 

@@ -16,13 +16,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from kisa_lerobot.cli import UserError
+
 DONE_MARKER = ".done"
 CONFIG_FILE = "stage_config.json"
 
 T = TypeVar("T")
 
 
-class StageConfigMismatchError(RuntimeError):
+class StageConfigMismatchError(UserError, RuntimeError):
     """A finished stage was produced with a different config than the one requested now."""
 
 

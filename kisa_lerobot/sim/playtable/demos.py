@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from kisa_lerobot.cli import ConfigError, command
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, ROBOT_OBS_DIM, SCENE_OBS_DIM, SymbolicState
 
 STATIC_KEY = "observation.images.static"
@@ -534,9 +535,9 @@ def generate_split(
 def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[str, Path]:
     """Generate every split of `cfg` (resuming any interrupted one); `timings`: see generate_split."""
     if cfg.min_tasks < 1 or cfg.max_tasks < cfg.min_tasks:
-        raise ValueError(f"need 1 <= min_tasks <= max_tasks, got {cfg.min_tasks}..{cfg.max_tasks}")
+        raise ConfigError(f"need 1 <= min_tasks <= max_tasks, got {cfg.min_tasks}..{cfg.max_tasks}")
     if cfg.video_codec not in VIDEO_CODECS:
-        raise ValueError(
+        raise ConfigError(
             f"Unknown DemoConfig.video_codec {cfg.video_codec!r}; use one of {sorted(VIDEO_CODECS)}."
         )
     from kisa_lerobot.sim.playtable.tasks import task_set
@@ -555,10 +556,8 @@ def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[s
     return paths
 
 
-def main() -> None:
-    import draccus
-
-    cfg = draccus.parse(DemoConfig)
+@command("kisa-playtable-demos")
+def main(cfg: DemoConfig) -> None:
     for split, path in generate_demos(cfg).items():
         print(f"{split}: {path}")
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.sim.playtable.state import (
     BLOCKS,
     DRAWER,
@@ -222,7 +223,9 @@ def task_set(name: str) -> tuple[str, ...]:
     try:
         return TASK_SETS[name]
     except KeyError:
-        raise ValueError(f"Unknown Playtable task set {name!r}; choose one of {sorted(TASK_SETS)}.") from None
+        raise ConfigError(
+            f"Unknown Playtable task set {name!r}; choose one of {sorted(TASK_SETS)}."
+        ) from None
 
 
 def skills_of(tasks: tuple[str, ...] | None = None) -> tuple[str, ...]:
