@@ -243,6 +243,7 @@ def write_annotated_dataset(
     provenance: dict | None = None,
     overwrite: bool = False,
     language_rows: bool = True,
+    extra_meta_files: Mapping[str, str] | None = None,
 ) -> Path:
     """Write ``source`` + annotations as a new dataset at ``output_dir`` and return its path.
 
@@ -283,6 +284,8 @@ def write_annotated_dataset(
             new = modify_features(base, add_features=features, output_dir=staged, repo_id=repo_id)
         recompute_stats(new)
         (staged / SKILLS_META_FILE).write_text(json.dumps(skills_doc, indent=2) + "\n", encoding="utf-8")
+        for name, text in (extra_meta_files or {}).items():
+            (staged / "meta" / name).write_text(text, encoding="utf-8")
         if output_dir.exists():  # overwrite=True (checked above): move the old copy aside first
             previous = tmp_parent / "previous"
             os.replace(output_dir, previous)
