@@ -23,6 +23,11 @@ when the annotation ends there):
   how close the found keyframes are; F1 says how many were found). The all-keyframe figures stay as the
   paper-compatible columns.
 - top-1: fraction of frames whose predicted skill equals the ground truth (unknown = wrong).
+- mirror-pair error: fraction of frames (same denominator as top-1) labelled with the MIRROR partner of
+  their true skill: the same family, the direction or end state swapped (``slider_door_left`` for
+  ``slider_door_right``, ``turn_off_led`` for ``turn_on_led``; ``mirror_partners`` finds them by name).
+  top-1 + mirror error is the accuracy with direction / state forgiven.
+- confusion: frames of each true skill (rows) by predicted skill (columns, the last one = unknown).
 - The paper's protocol: every video resampled to 100 frames with its keyframes kept, i.e. frame ``k``
   of ``T`` maps to ``round(k * 99 / (T - 1))``; tolerance +-2 on that timeline. Native-frame figures use
   the same window scaled to the episode (``round(2 * (T - 1) / 99)``, at least 1) unless one is given.
@@ -115,6 +120,51 @@ def top1_accuracy(pred_skills, gt_skills) -> float:
     return float(np.mean(pred == gt))
 
 
+# tokens whose swap turns a skill name into its mirror partner (direction or end state)
+MIRROR_TOKENS = (("left", "right"), ("on", "off"), ("open", "close"), ("stack", "unstack"), ("up", "down"))
+
+
+def mirror_partners(names) -> np.ndarray:
+    """int64 [S]: for each skill name the index of its mirror partner (-1 if none): the name with
+    exactly one ``_``-separated token swapped by ``MIRROR_TOKENS`` (``push_block_left`` <->
+    ``push_block_right``)."""
+    swap = {a: b for pair in MIRROR_TOKENS for a, b in (pair, pair[::-1])}
+    index = {n: i for i, n in enumerate(names)}
+    out = np.full(len(index), -1, dtype=np.int64)
+    for i, name in enumerate(names):
+        tokens = name.split("_")
+        for j, tok in enumerate(tokens):
+            partner = "_".join([*tokens[:j], swap.get(tok, tok), *tokens[j + 1 :]])
+            if tok in swap and partner in index:
+                out[i] = index[partner]
+    return out
+
+
+def mirror_error(pred_skills, gt_skills, partners) -> float:
+    """Fraction of frames predicted as their true skill's mirror partner (``mirror_partners``)."""
+    pred, gt = np.asarray(pred_skills).reshape(-1), np.asarray(gt_skills).reshape(-1)
+    if pred.shape != gt.shape or gt.size == 0:
+        raise ValueError(f"mirror error needs one predicted skill per frame: got {pred.shape} vs {gt.shape}.")
+    partners = np.asarray(partners, dtype=np.int64)
+    known = gt >= 0
+    partner = np.full(gt.shape, -1, dtype=np.int64)
+    partner[known] = partners[gt[known]]
+    return float(np.mean((partner >= 0) & (pred == partner)))
+
+
+def confusion_counts(pred_skills, gt_skills, num_skills: int) -> np.ndarray:
+    """int64 [S, S + 1]: frames of true skill r predicted as c (column S = unknown / not named);
+    frames whose true skill is unknown are left out."""
+    pred, gt = np.asarray(pred_skills).reshape(-1), np.asarray(gt_skills).reshape(-1)
+    if pred.shape != gt.shape:
+        raise ValueError(f"confusion needs one predicted skill per frame: got {pred.shape} vs {gt.shape}.")
+    keep = gt >= 0
+    col = np.where(pred[keep] >= 0, pred[keep], num_skills)
+    out = np.zeros((num_skills, num_skills + 1), dtype=np.int64)
+    np.add.at(out, (gt[keep], col), 1)
+    return out
+
+
 def resample_keyframes(keyframes, length: int, num_frames: int = PAPER_NUM_FRAMES) -> np.ndarray:
     """Native keyframes of a ``length``-frame episode on a ``num_frames`` timeline (paper protocol)."""
     kf = _kf(keyframes)
@@ -141,9 +191,11 @@ def episode_metrics(
     tolerance: float = PAPER_TOLERANCE,
     num_frames: int = PAPER_NUM_FRAMES,
     native_window: int | None = None,
+    mirror_of=None,
 ) -> dict[str, float]:
     """All figures for one episode: ``*_100`` on the resampled timeline, ``*_native`` on frames;
-    ``strict_*`` on interior keyframes (the last frame dropped from both lists)."""
+    ``strict_*`` on interior keyframes (the last frame dropped from both lists); with skills and
+    ``mirror_of`` (``mirror_partners`` of the library) also ``mirror_error``."""
     pred, gt = _kf(pred_keyframes), _kf(gt_keyframes)
     pr, gr = resample_keyframes(pred, length, num_frames), resample_keyframes(gt, length, num_frames)
     window = native_tolerance(length, tolerance, num_frames) if native_window is None else native_window
@@ -170,6 +222,8 @@ def episode_metrics(
     }
     if pred_skills is not None and gt_skills is not None:
         out["top1"] = top1_accuracy(pred_skills, gt_skills)
+        if mirror_of is not None:
+            out["mirror_error"] = mirror_error(pred_skills, gt_skills, mirror_of)
     return out
 
 

@@ -7,12 +7,15 @@ import pytest
 
 from kisa_lerobot.metrics import (
     aggregate,
+    confusion_counts,
     episode_metrics,
     format_mean_std,
     interior_keyframes,
     match_keyframes,
     matched_mae,
     mean_absolute_error,
+    mirror_error,
+    mirror_partners,
     native_tolerance,
     number_error,
     precision_recall_f1,
@@ -114,3 +117,31 @@ def test_strict_interior_is_chosen_on_native_frames():
     m = episode_metrics([299, 300], [298, 300], length=301)
     assert m["strict_f1_100"] == 1.0 and m["strict_mae_100"] == 1.0  # 99 vs 98, still an interior pair
     assert m["strict_f1_native"] == 1.0 and m["strict_mae_native"] == 1.0
+
+
+def test_mirror_partners_confusion_and_mirror_error():
+    names = (
+        "slider_door_right",
+        "slider_door_left",
+        "turn_on_led",
+        "turn_off_led",
+        "open_drawer",
+        "close_drawer",
+        "stack_block",
+        "unstack_block",
+        "lift_block_from_table",
+    )
+    assert mirror_partners(names).tolist() == [1, 0, 3, 2, 5, 4, 7, 6, -1]
+    gt = np.array([0, 0, 0, 0, 2, 2, 8, 8, -1, -1])
+    pred = np.array([0, 1, 1, -1, 3, 2, 8, 4, 3, 0])
+    # frames 1, 2 (right -> left) and 4 (on -> off) are mirror errors; unknown true frames never are
+    assert mirror_error(pred, gt, mirror_partners(names)) == pytest.approx(3 / 10)
+    assert top1_accuracy(pred, gt) == pytest.approx(3 / 10)
+    c = confusion_counts(pred, gt, len(names))
+    assert c.shape == (9, 10) and c.sum() == 8  # the two frames of unknown true skill left out
+    assert c[0, 0] == 1 and c[0, 1] == 2 and c[0, 9] == 1  # last column: predicted unknown
+    assert c[2, 3] == 1 and c[2, 2] == 1 and c[8, 8] == 1 and c[8, 4] == 1
+    m = episode_metrics([9], [9], 10, pred, gt, mirror_of=mirror_partners(names))
+    assert m["mirror_error"] == pytest.approx(0.3) and "mirror_error" not in episode_metrics(
+        [9], [9], 10, pred, gt
+    )

@@ -38,7 +38,7 @@ from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
 from kisa_lerobot.cli import ConfigError, OutputExistsError
 from kisa_lerobot.data.ground_truth import NoAnnotationsError
 from kisa_lerobot.encoders.embed import split_camera_key
-from kisa_lerobot.metrics import aggregate
+from kisa_lerobot.metrics import aggregate, confusion_counts, mirror_partners
 from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior, align_chain, parse_chain
 from kisa_lerobot.pipeline.checkpoint import check_library
 from kisa_lerobot.pipeline.predict import (
@@ -80,6 +80,7 @@ METRICS = (
     ("f1_native", "F1 native (%) ↑", 100.0, 1),
     ("mae_native", "MAE native ↓", 1.0, 1),
     ("top1", "Top-1 (%) ↑", 100.0, 1),
+    ("mirror_error", "Mirror error (%) ↓", 100.0, 1),
 )
 
 
@@ -114,13 +115,28 @@ class MethodResult:
     per_seed: list[dict[str, float]] = field(default_factory=list)  # mean over episodes, per seed
     per_episode: list[list[dict[str, float]]] = field(default_factory=list)
     note: str = ""
+    # frames of each true skill by predicted skill (last column: unknown), summed over runs; None for
+    # methods that name no skills
+    confusion: np.ndarray | None = None
 
     def summary(self) -> dict[str, dict[str, float]]:
         return aggregate(self.per_seed) if self.per_seed else {}
 
-
-def _episode_rows(preds, episodes, with_skills: bool) -> list[dict[str, float]]:
-    return [prediction_metrics(p, e.truth, with_skills) for p, e in zip(preds, episodes, strict=True)]
+    def add_run(self, preds, episodes, with_skills: bool, mirror_of: np.ndarray) -> None:
+        """Score one run (a seed) of predictions on ``episodes``: per-episode rows, their mean, and the
+        confusion counts when the method names skills."""
+        rows = [
+            prediction_metrics(p, e.truth, with_skills, mirror_of if with_skills else None)
+            for p, e in zip(preds, episodes, strict=True)
+        ]
+        self.per_episode.append(rows)
+        self.per_seed.append(_mean_row(rows))
+        if with_skills:
+            counts = sum(
+                confusion_counts(p.frame_skills(), e.truth.skill_index, len(mirror_of))
+                for p, e in zip(preds, episodes, strict=True)
+            )
+            self.confusion = counts if self.confusion is None else self.confusion + counts
 
 
 def _mean_row(rows: list[dict[str, float]]) -> dict[str, float]:
@@ -179,6 +195,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     if not test:
         raise NoAnnotationsError(f"No usable labelled episode in the test split {cfg.test_root}.")
     text = data.text_embeddings
+    mirror_of = mirror_partners(data.library.names)
     orders = _chain_orders(test_ds, test, data.library, cfg.task_separator) if cfg.task_aligned else None
 
     results: dict[str, MethodResult] = {}
@@ -210,18 +227,14 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
                 to_native(segment_from_similarity(s, trained.checkpoint.peak), e.indices, e.length)
                 for s, e in zip(sims, test, strict=True)
             ]
-            rows = _episode_rows(preds, test, with_skills=True)
-            res.per_episode.append(rows)
-            res.per_seed.append(_mean_row(rows))
+            res.add_run(preds, test, True, mirror_of)
             if variant == "kisa" and orders is not None:
                 prior, align = trained.checkpoint.chain_aligner()
                 aligned_preds = [
                     to_native(align_chain(s, o, e.indices, prior, align), e.indices, e.length)
                     for s, o, e in zip(sims, orders, test, strict=True)
                 ]
-                rows = _episode_rows(aligned_preds, test, with_skills=True)
-                results["kisa_aligned"].per_episode.append(rows)
-                results["kisa_aligned"].per_seed.append(_mean_row(rows))
+                results["kisa_aligned"].add_run(aligned_preds, test, True, mirror_of)
             if variant == "kisa" and plot_payload is None:
                 plot_payload = (sims, preds, trained.checkpoint.peak)
 
@@ -245,9 +258,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
             to_native(segment_from_similarity(s, peak), e.indices, e.length)
             for s, e in zip(sims, test, strict=True)
         ]
-        rows = _episode_rows(preds, test, with_skills=True)
-        ft.per_episode.append(rows)
-        ft.per_seed.append(_mean_row(rows))
+        ft.add_run(preds, test, True, mirror_of)
 
     # UVD and KTS: unsupervised, deterministic, no skill names
     for key, label, fn in (
@@ -255,10 +266,8 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         ("kts", "KTS", lambda e: kts_segment(e.embeddings.numpy(), cfg.kts)),
     ):
         preds = [to_native(fn(e), e.indices, e.length) for e in test]
-        rows = _episode_rows(preds, test, with_skills=False)
-        results[key] = MethodResult(
-            label, "table1", [_mean_row(rows)], [rows], note="deterministic; names no skills"
-        )
+        results[key] = MethodResult(label, "table1", note="deterministic; names no skills")
+        results[key].add_run(preds, test, False, mirror_of)
 
     if orders is not None:  # the durations alone: deterministic given the training split
         prior = DurationPrior.of_episodes(data.train, len(data.library))
@@ -270,14 +279,12 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
             )
             for o, e in zip(orders, test, strict=True)
         ]
-        rows = _episode_rows(preds, test, with_skills=True)
         results["instruction_only"] = MethodResult(
             "Instruction order + durations, no vision",
             "aligned",
-            [_mean_row(rows)],
-            [rows],
             note="deterministic; segment lengths from the training split's per-skill durations",
         )
+        results["instruction_only"].add_run(preds, test, True, mirror_of)
 
     # raw backbone similarity: only with an aligned image-text backbone
     aligned = tcfg.vision_encoder in ALIGNED_ENCODERS and tcfg.text_encoder == tcfg.vision_encoder
@@ -290,9 +297,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
             to_native(raw_similarity_segment(e.embeddings, text, peak, aligned=True), e.indices, e.length)
             for e in test
         ]
-        rows = _episode_rows(preds, test, with_skills=True)
-        raw.per_episode.append(rows)
-        raw.per_seed.append(_mean_row(rows))
+        raw.add_run(preds, test, True, mirror_of)
     elif aligned:
         raw.note = f"n/a: raw similarity scores one camera's features; {tcfg.camera_key!r} names several"
     else:
@@ -302,6 +307,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         )
 
     plots = _write_plots(out / "plots", test, plot_payload, data.library, cfg.max_plots)
+    plots += _write_confusions(out / "confusion", results, data.library.names)
     meta = {
         "test_root": str(Path(cfg.test_root).resolve()),
         "test_episodes": len(test),
@@ -458,6 +464,33 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
                 ok = entry is not None and math.isfinite(entry["mean"])
                 vals += [f"{entry['mean']:.6f}" if ok else "n/a", f"{entry['std']:.6f}" if ok else "n/a"]
             w.writerow([key, r.name, r.group, len(r.per_seed), *vals, r.note])
+
+
+def _write_confusions(folder: Path, results: dict[str, MethodResult], names) -> list[Path]:
+    """Per method that names skills: ``<id>.csv`` (frame counts, true skill by predicted skill, summed
+    over its runs) and ``<id>.png`` (the same, each row normalised to the true skill's frames)."""
+    from kisa_lerobot.pipeline.plots import plot_confusion
+
+    paths = []
+    for key, r in results.items():
+        if r.confusion is None:
+            continue
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(folder / f"{key}.csv", "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["true \\ predicted", *names, "unknown"])
+            for name, row in zip(names, r.confusion, strict=True):
+                w.writerow([name, *row.tolist()])
+        runs = f"{len(r.per_seed)} run{'s' if len(r.per_seed) > 1 else ''}"
+        paths.append(
+            plot_confusion(
+                folder / f"{key}.png",
+                r.confusion,
+                names,
+                title=f"{r.name}: frames of each true skill by predicted skill (row-normalised, {runs})",
+            )
+        )
+    return paths
 
 
 def _write_plots(folder: Path, test, payload, library, max_plots: int) -> list[Path]:

@@ -5,6 +5,8 @@
   and the predicted / true skill of each segment written along the top.
 - ``plot_similarity`` (paper Fig. 7): the skill-by-frame cosine-similarity heatmap on the sampled
   timeline, with the ground-truth segment boundaries and, per segment, the true skill outlined.
+- ``plot_confusion``: frames of each true skill by predicted skill, each row normalised, mirror
+  partners (left / right, on / off, ...) outlined.
 """
 
 from __future__ import annotations
@@ -154,6 +156,51 @@ def plot_similarity(
         title or "skill-by-frame similarity (white boxes: ground truth; red marks: predicted keyframes)",
         fontsize=10,
     )
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_confusion(path: str | Path, counts: np.ndarray, skill_names, title: str = "") -> Path:
+    """Save the row-normalised confusion matrix ``counts`` [S, S + 1] (last column: unknown) to ``path``
+    (PNG); cells of at least 5 % carry their percentage, mirror-partner cells are outlined."""
+    from kisa_lerobot.metrics import mirror_partners
+
+    plt = _pyplot()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    counts = np.asarray(counts, dtype=np.float64)
+    rows = counts.sum(axis=1, keepdims=True)
+    frac = np.divide(counts, rows, out=np.zeros_like(counts), where=rows > 0)
+    n = len(skill_names)
+    fig, ax = plt.subplots(figsize=(0.45 * n + 4, 0.4 * n + 2.5), dpi=110)
+    im = ax.imshow(frac, cmap="Blues", vmin=0.0, vmax=1.0, aspect="auto")
+    for r, c in np.argwhere(frac >= 0.05):
+        ax.text(
+            c,
+            r,
+            f"{100 * frac[r, c]:.0f}",
+            ha="center",
+            va="center",
+            fontsize=7,
+            color="white" if frac[r, c] > 0.6 else "black",
+        )
+    for r, c in enumerate(mirror_partners(skill_names)):
+        if c >= 0:
+            ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, ec="tab:red", lw=1.2))
+    ax.set_xticks(
+        range(n + 1), [_short(x) for x in skill_names] + ["unknown"], rotation=60, ha="right", fontsize=8
+    )
+    ax.set_yticks(
+        range(n),
+        [f"{_short(x)} ({int(k)})" for x, k in zip(skill_names, rows[:, 0], strict=True)],
+        fontsize=8,
+    )
+    ax.set_xlabel("predicted skill (red outline: the true skill's mirror partner)")
+    ax.set_ylabel("true skill (frames)")
+    ax.set_title(title, fontsize=10)
+    fig.colorbar(im, ax=ax, fraction=0.03, label="fraction of the true skill's frames")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -56,16 +56,18 @@ def to_native(seg: Segmentation, indices: np.ndarray, length: int) -> NativePred
 
 
 def prediction_metrics(
-    pred: NativePrediction, truth: EpisodeAnnotation, with_skills: bool
+    pred: NativePrediction, truth: EpisodeAnnotation, with_skills: bool, mirror_of=None
 ) -> dict[str, float]:
     """Table-1 figures of one episode (``*_100`` = paper protocol, ``*_native`` = frames; ``strict_*``
-    on interior keyframes beside the paper-compatible all-keyframe figures)."""
+    on interior keyframes beside the paper-compatible all-keyframe figures; ``mirror_of``: the
+    library's ``metrics.mirror_partners``, for the mirror-pair error)."""
     return episode_metrics(
         pred.keyframes,
         truth.keyframes,
         truth.length,
         pred.frame_skills() if with_skills else None,
         np.asarray(truth.skill_index) if with_skills else None,
+        mirror_of=mirror_of,
     )
 
 

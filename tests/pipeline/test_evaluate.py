@@ -12,6 +12,7 @@ from pipeline_helpers import small_train_config
 
 from kisa_lerobot.annotate import AnnotateConfig
 from kisa_lerobot.baselines.ft import FTConfig
+from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
 from kisa_lerobot.pipeline.evaluation import EvalConfig, run_evaluation
 from kisa_lerobot.pipeline.training import TrainConfig
 
@@ -79,14 +80,29 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
         assert float(rows[name]["strict_f1_100_mean"]) <= float(rows[name]["f1_100_mean"]), name
     ablation_rows = [r for r in rows.values() if r["group"] == "ablation"]
     assert len(ablation_rows) == 3 and all(r["runs"] == "1" for r in ablation_rows)
+    # confusion matrices of the skill-naming methods: frames of each true skill by predicted skill
+    confusions = sorted(p.name for p in (tmp_path / "eval" / "confusion").iterdir())
+    assert "kisa.csv" in confusions and "kisa.png" in confusions and "ft.csv" in confusions
+    assert not any(n.startswith(("uvd", "kts")) for n in confusions)
+    with open(tmp_path / "eval" / "confusion" / "kisa.csv") as fh:
+        table = list(csv.reader(fh))
+    skill_frames = sum(int(x) for r in table[1:] for x in r[1:])
+    assert table[0][-1] == "unknown" and len(table[0]) == len(table) + 1
+    ds = open_dataset(None, root=test_split)
+    truth = read_annotations(ds, read_skill_library(ds.root)).values()
+    assert skill_frames == 2 * sum(int((t.skill_index >= 0).sum()) for t in truth)  # 2 seeds
+    assert 0.0 <= float(kisa["mirror_error_mean"]) <= 1.0 - float(kisa["top1_mean"])
     results = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert results["meta"]["test_episodes"] == 3
     assert all(len(seed_rows) == 3 for seed_rows in results["methods"]["kisa"]["per_episode"])
     assert len(list((tmp_path / "eval" / "checkpoints").iterdir())) == 2 + 3  # full: 2 seeds, ablations: 1
-    assert len(out["plots"]) == 4
+    # 2 episodes x 2 figures, and a confusion matrix of each skill-naming method: KISA, its 3 ablations,
+    # FT-, KISA aligned and the instruction-only reference
+    assert len(out["plots"]) == 4 + 7
     for p in out["plots"]:
         img = mpimg.imread(p)
-        assert img.shape[0] > 200 and img.shape[1] > 800
+        wide = 300 if p.parent.name == "confusion" else 800  # a square matrix of the 3-skill library
+        assert img.shape[0] > 200 and img.shape[1] > wide, p
     with pytest.raises(FileExistsError):
         run_evaluation(cfg, vision, text)
 
