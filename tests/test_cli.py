@@ -126,9 +126,9 @@ def test_console_scripts_print_one_line_without_traceback(tmp_path):
     existing = tmp_path / "annotated"
     existing.mkdir()
     cases = [
-        ([BIN / "kisa-annotate", f"--output_dir={existing}"], "already exists"),
+        ([BIN / "kisa-annotate", "--root=src", f"--new_root={existing}"], "already exists"),
         (
-            [BIN / "kisa-annotate", "--output_dir=" + str(tmp_path / "new"), f"--dataset_root={tmp_path}"],
+            [BIN / "kisa-annotate", "--new_root=" + str(tmp_path / "new"), f"--root={tmp_path}"],
             "is not a LeRobot dataset (no meta/info.json)",
         ),
         (
@@ -146,5 +146,5 @@ def test_console_scripts_print_one_line_without_traceback(tmp_path):
         assert len(lines) == 1 and lines[0].startswith(f"{prog}: error: ") and message in lines[0], lines
     assert not (tmp_path / "new").exists() and not (tmp_path / "demos").exists()
 
-    debug = _run([BIN / "kisa-annotate", f"--output_dir={existing}"], env={DEBUG_ENV: "1"})
+    debug = _run([BIN / "kisa-annotate", "--root=src", f"--new_root={existing}"], env={DEBUG_ENV: "1"})
     assert debug.returncode == 1 and "Traceback" in debug.stderr and "OutputExistsError" in debug.stderr

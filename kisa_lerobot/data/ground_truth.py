@@ -5,7 +5,8 @@ Two sources, in order of preference:
 1. our columns ``keyframe`` / ``skill_index`` / ``skill_confidence`` (written by ``writer``). The
    segment boundaries come from the ``language_persistent`` subtask rows when they agree with the
    columns (our writer writes one row per segment, so boundaries between two segments of the same
-   skill survive); otherwise segments split wherever the skill changes and after every keyframe.
+   skill survive; rows whose text is not the columns' skill there, e.g. another tool's subtasks,
+   are ignored); otherwise segments split wherever the skill changes and after every keyframe.
 2. ``language_persistent`` rows of style ``"subtask"`` only (e.g. a dataset labelled by LeRobot's own
    ``lerobot-annotate`` or by hand): each row starts a segment at the frame whose stored timestamp is
    nearest to the row's; ``content`` is mapped to a skill through the library (name or any
@@ -130,6 +131,8 @@ def read_annotations(dataset, library: SkillLibrary | None = None) -> dict[int, 
 
     if not has_columns and library is None:
         library = read_skill_library(dataset.root)
+    if has_columns and has_language and library is None and (Path(dataset.root) / SKILLS_META_FILE).is_file():
+        library = read_skill_library(dataset.root)
     wanted = None if dataset.episodes is None else {int(e) for e in dataset.episodes}
 
     out: dict[int, EpisodeAnnotation] = {}
@@ -145,11 +148,10 @@ def read_annotations(dataset, library: SkillLibrary | None = None) -> dict[int, 
             keyframe = ep_df[KEYFRAME].to_numpy(dtype=bool)
             skill = ep_df[SKILL_INDEX].to_numpy(dtype=np.int64)
             conf = ep_df[SKILL_CONFIDENCE].to_numpy(dtype=np.float32)
-            segs = (
-                _segments_from_starts([f for f, _ in _starts_from_rows(rows, timestamps)], skill)
-                if rows
-                else None
-            )
+            starts = _starts_from_rows(rows, timestamps)
+            if library is not None:  # only rows that agree with the columns: not another tool's subtasks
+                starts = [(f, r) for f, r in starts if r.get("content") == _skill_text(library, skill[f])]
+            segs = _segments_from_starts([f for f, _ in starts], skill) if starts else None
             if segs is None:
                 segs = _segments_from_columns(keyframe, skill)
             out[ep_idx] = EpisodeAnnotation(ep_idx, n, np.flatnonzero(keyframe), skill, conf, segs)
@@ -161,6 +163,11 @@ def read_annotations(dataset, library: SkillLibrary | None = None) -> dict[int, 
                 )
             out[ep_idx] = _annotation_from_rows(ep_idx, n, rows, timestamps, library, dataset.repo_id)
     return out
+
+
+def _skill_text(library: SkillLibrary, skill: int) -> str | None:
+    """The ``content`` our writer gives a subtask row of ``skill`` (None for unknown)."""
+    return None if int(skill) == UNKNOWN_SKILL or int(skill) >= len(library) else library.texts[int(skill)]
 
 
 def _annotation_from_rows(ep_idx, n, rows, timestamps, library: SkillLibrary, repo_id) -> EpisodeAnnotation:

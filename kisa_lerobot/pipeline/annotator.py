@@ -341,11 +341,15 @@ class KisaAnnotator:
         skill_library: SkillLibrary | None = None,
         align_to_task: bool = False,
         task_separator: str = DEFAULT_SEPARATOR,
+        episodes: list[int] | None = None,
+        keep_subtasks: bool = False,
     ) -> Path:
         """Write an annotated copy of ``dataset`` (a ``LeRobotDataset`` or a local root) at
         ``output_dir``; returns its path. ``push_to_hub`` uploads it as ``hub_repo_id`` (default
         ``repo_id``). ``skill_library`` (optional) must equal the checkpoint's. ``align_to_task``:
-        segments follow the skills each episode's task names (see ``annotate_embeddings``)."""
+        segments follow the skills each episode's task names (see ``annotate_embeddings``).
+        ``episodes``: annotate only those; the others are copied as the source has them.
+        ``keep_subtasks``: keep the source's subtask rows (see ``write_annotated_dataset``)."""
         from kisa_lerobot.data import open_dataset, write_annotated_dataset
         from kisa_lerobot.data.writer import default_provenance
 
@@ -361,11 +365,20 @@ class KisaAnnotator:
             raise ConfigError(
                 "push_to_hub needs a repo id: pass repo_id (or hub_repo_id), e.g. 'user/my_dataset'."
             )
+        if episodes is not None:
+            total = int(dataset.meta.total_episodes)
+            unknown = sorted({int(e) for e in episodes} - set(range(total)))
+            if unknown:
+                raise ConfigError(
+                    f"Episodes {unknown[:20]} are not in {dataset.repo_id}, which has episodes 0..{total - 1}; "
+                    "pass indices from that range."
+                )
+            episodes = sorted({int(e) for e in episodes})
         times = times if times is not None else PhaseTimes()
         annotations = {
             e: r.to_episode_annotation(e)
             for e, r in self.annotate_episodes(
-                dataset, camera_key, cache_dir, None, times, progress, align_to_task, task_separator
+                dataset, camera_key, cache_dir, episodes, times, progress, align_to_task, task_separator
             )
         }
         provenance = default_provenance(
@@ -390,11 +403,20 @@ class KisaAnnotator:
                     "num_frames": self.checkpoint.sampling.num_frames,
                 },
                 "checkpoint_step": self.checkpoint.step,
+                "episodes": "all" if episodes is None else episodes,
             },
         )
         t0 = time.perf_counter()
         path = write_annotated_dataset(
-            dataset, annotations, self.library, output_dir, repo_id, provenance, overwrite
+            dataset,
+            annotations,
+            self.library,
+            output_dir,
+            repo_id,
+            provenance,
+            overwrite,
+            keep_subtasks=keep_subtasks,
+            partial=episodes is not None,
         )
         times.add("write", time.perf_counter() - t0)
         if push_to_hub:

@@ -27,8 +27,8 @@ def _annotate(ckpt_dir, source, out, **kw):
         root=run(
             AnnotateConfig(
                 checkpoint=str(ckpt_dir),
-                dataset_root=str(source.root),
-                output_dir=str(out),
+                root=str(source.root),
+                new_root=str(out),
                 device="cpu",
                 **kw,
             )

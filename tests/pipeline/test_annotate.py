@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from kisa_lerobot.annotate import AnnotateConfig, run
 from kisa_lerobot.data import iter_episodes, open_dataset, read_annotations, read_skills_metadata
@@ -16,8 +17,8 @@ def test_annotate_dataset_end_to_end(trained, labelled, tmp_path):
     out = run(
         AnnotateConfig(
             checkpoint=str(ckpt_dir),
-            dataset_root=str(source.root),
-            output_dir=str(tmp_path / "out"),
+            root=str(source.root),
+            new_root=str(tmp_path / "out"),
             device="cpu",
         )
     )
@@ -56,3 +57,31 @@ def test_annotation_is_streamed_one_episode_at_a_time(trained, labelled):
     first_index, first = next(stream)  # available before later episodes are decoded
     assert first_index == 0 and first.length == int(labelled[0].meta.episodes[0]["length"])
     assert len(list(stream)) == labelled[0].meta.total_episodes - 1
+
+
+def test_annotate_selected_episodes_with_lerobot_edit_dataset_flags(trained, labelled, tmp_path, capsys):
+    from kisa_lerobot.annotate import main
+
+    ckpt_dir, _, _ = trained
+    source = labelled[0]  # no annotation columns: the episodes left out come out unknown
+    out = tmp_path / "some"
+    main([f"--checkpoint={ckpt_dir}", f"--root={source.root}", f"--new_root={out}", "--episodes=[2,1]"])
+    assert f"annotated dataset: {out}" in capsys.readouterr().out
+    back = read_annotations(open_dataset(root=out))
+    assert sorted(back) == list(range(source.meta.total_episodes))
+    for ep, ann in back.items():
+        if ep in (1, 2):
+            assert ann.keyframes.size >= 1 and np.all(ann.skill_index >= 0)
+        else:
+            assert ann.keyframes.size == 0 and np.all(ann.skill_index == -1) and len(ann.segments) == 1
+    assert read_skills_metadata(out)["provenance"]["parameters"]["episodes"] == [1, 2]
+    with pytest.raises(SystemExit):
+        main(
+            [
+                f"--checkpoint={ckpt_dir}",
+                f"--root={source.root}",
+                f"--new_root={tmp_path / 'x'}",
+                "--episodes=[99]",
+            ]
+        )
+    assert "Episodes [99] are not in" in capsys.readouterr().err

@@ -47,8 +47,8 @@ def test_empty_or_duplicate_skill_library(trained, labelled, tmp_path, skills, m
     path.write_text(json.dumps({"version": 1, "skills": skills}))
     cfg = AnnotateConfig(
         checkpoint=str(trained[0]),
-        dataset_root=str(labelled[0].root),
-        output_dir=str(tmp_path / "out"),
+        root=str(labelled[0].root),
+        new_root=str(tmp_path / "out"),
         skill_library=str(path),
         device="cpu",
     )

@@ -52,7 +52,7 @@ def test_kisa_train_errors(labelled, tmp_path, capsys):
 
 def test_kisa_annotate_errors(trained, labelled, tmp_path, capsys):
     ckpt, src = str(trained[0]), str(labelled[0].root)
-    base = [f"--dataset_root={src}", f"--output_dir={tmp_path / 'out'}", "--device=cpu"]
+    base = [f"--root={src}", f"--new_root={tmp_path / 'out'}", "--device=cpu"]
     line = _error(annotate.main, [f"--checkpoint={tmp_path}", *base], capsys)
     assert line.startswith("kisa-annotate: error: ") and "is not a kisa checkpoint" in line
     line = _error(
@@ -67,7 +67,8 @@ def test_kisa_annotate_errors(trained, labelled, tmp_path, capsys):
     line = _error(annotate.main, [f"--checkpoint={ckpt}", *base, f"--skill_library={other}"], capsys)
     assert "skills not in the checkpoint: ['open_drawer']" in line
     assert _error(annotate.main, [*base, "--push_to_hub=true"], capsys).endswith(
-        "--push_to_hub=true needs --repo_id=<user>/<name> for the annotated dataset. [traceback: --debug or "
+        "--push_to_hub=true needs the hub id of the annotated copy: pass --new_repo_id=<user>/<name>. "
+        "[traceback: --debug or "
         "KISA_DEBUG=1]"
     )
     assert not (tmp_path / "out").exists()

@@ -10,7 +10,7 @@ import matplotlib.image as mpimg
 import pytest
 from pipeline_helpers import small_train_config
 
-from kisa_lerobot.annotate import AnnotateConfig
+from kisa_lerobot.annotate import AnnotateConfig, output_paths
 from kisa_lerobot.baselines.ft import FTConfig
 from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
 from kisa_lerobot.pipeline.evaluation import EvalConfig, run_evaluation
@@ -114,7 +114,12 @@ def test_command_configs_parse():
     )
     e = draccus.parse(EvalConfig, args=["--test_root=t", "--train.dataset_root=d", "--seeds=[0,1,2]"])
     assert e.seeds == [0, 1, 2] and e.train.dataset_root == "d"
-    a = draccus.parse(
-        AnnotateConfig, args=["--checkpoint=c", "--dataset_root=d", "--push_to_hub=true", "--repo_id=u/x"]
+    a = draccus.parse(  # lerobot-edit-dataset's names: --repo_id / --root = source, --new_* = the copy
+        AnnotateConfig,
+        args=["--checkpoint=c", "--root=d", "--new_root=o", "--push_to_hub=true", "--new_repo_id=u/x"],
     )
-    assert a.push_to_hub and a.repo_id == "u/x"
+    assert (
+        a.push_to_hub and a.new_repo_id == "u/x" and a.root == "d" and a.new_root == "o" and a.repo_id is None
+    )
+    a = draccus.parse(AnnotateConfig, args=["--repo_id=u/src", "--episodes=[0,3]", "--keep_subtasks=true"])
+    assert a.episodes == [0, 3] and a.keep_subtasks and output_paths(a)[0] == "u/src_annotated"

@@ -31,9 +31,9 @@ def test_annotate_and_push_to_hub(trained, labelled, tmp_path):
         env.pop("HF_HUB_OFFLINE", None)
         args = [
             f"--checkpoint={ckpt_dir}",
-            f"--dataset_root={labelled[0].root}",
-            f"--output_dir={tmp_path / 'out'}",
-            f"--repo_id={repo_id}",
+            f"--root={labelled[0].root}",
+            f"--new_root={tmp_path / 'out'}",
+            f"--new_repo_id={repo_id}",
             "--push_to_hub=true",
             "--device=cpu",
         ]
