@@ -11,6 +11,7 @@ from kisa_lerobot.model.inference import (
     confidence_and_skills,
     find_keyframes,
     segment_episode,
+    segment_from_similarity,
     segments_from_keyframes,
 )
 from kisa_lerobot.model.losses import LossConfig, kisa_loss, monotonic_targets
@@ -29,5 +30,6 @@ __all__ = [
     "kisa_loss",
     "monotonic_targets",
     "segment_episode",
+    "segment_from_similarity",
     "segments_from_keyframes",
 ]

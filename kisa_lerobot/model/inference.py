@@ -171,12 +171,18 @@ def segments_from_keyframes(
     return Segmentation(length, kf, np.asarray(skills), sim.max(axis=1))
 
 
+def segment_from_similarity(sim: np.ndarray, config: PeakConfig) -> Segmentation:
+    """Peaks of the confidence ``max_s sim`` [T, S] -> keyframes, and one skill per segment."""
+    f = sim.max(axis=1)
+    tail = config.distance if config.tail is None else config.tail
+    return segments_from_keyframes(
+        find_keyframes(f, config), sim, len(f), config.unknown_floor, config.segment_skill, tail
+    )
+
+
 def segment_episode(v, text, config: PeakConfig) -> Segmentation:
     """The whole inference for one episode: ``v`` [T, Dt] module outputs, ``text`` [S, Dt] skills."""
-    f, sim = confidence_and_skills(v, text)
-    peaks = find_keyframes(f, config)
-    tail = config.distance if config.tail is None else config.tail
-    return segments_from_keyframes(peaks, sim, len(f), config.unknown_floor, config.segment_skill, tail)
+    return segment_from_similarity(confidence_and_skills(v, text)[1], config)
 
 
 @torch.no_grad()

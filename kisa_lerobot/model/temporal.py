@@ -95,11 +95,6 @@ def sinusoidal_encoding(positions: Tensor, dim: int, max_period: float = 10000.0
     return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
-def causal_mask(length: int, device: torch.device | None = None) -> Tensor:
-    """bool [T, T], True where attention is forbidden (key after query)."""
-    return torch.triu(torch.ones(length, length, dtype=torch.bool, device=device), diagonal=1)
-
-
 def check_padding_mask(padding_mask: Tensor, batch: int, length: int) -> Tensor:
     """Validate a right-padded bool mask [B, T] (True = padding) and return per-episode lengths."""
     if padding_mask.shape != (batch, length) or padding_mask.dtype != torch.bool:

@@ -36,13 +36,14 @@ from kisa_lerobot.model.chain_alignment import (
     align_chain,
     parse_chain,
 )
+from kisa_lerobot.model.inference import segment_from_similarity
 from kisa_lerobot.pipeline.checkpoint import (
     CheckpointMismatchError,
     KisaCheckpoint,
     check_library,
     load_checkpoint,
 )
-from kisa_lerobot.pipeline.predict import NativePrediction, segment_from_similarity, to_native
+from kisa_lerobot.pipeline.predict import to_native
 from kisa_lerobot.pipeline.streaming import PhaseTimes, TimedVisionEncoder, check_camera
 
 
@@ -198,14 +199,14 @@ class KisaAnnotator:
             seg = segment_from_similarity(sim, self.peak)
         else:
             seg = align_chain(sim, order, np.asarray(indices), prior, align)
-        pred: NativePrediction = to_native(seg, np.asarray(indices), int(length))
+        pred = to_native(seg, np.asarray(indices), int(length))
         ann = pred.to_annotation(0)
         return VideoAnnotation(
             length=int(length),
             keyframes=pred.keyframes,
             segment_skills=pred.segment_skills,
             frame_skills=np.asarray(ann.skill_index),
-            confidence=pred.confidence,
+            confidence=pred.frame_confidence,
             segments=ann.segments,
             sampled_indices=np.asarray(indices, dtype=np.int64),
             similarity=sim,

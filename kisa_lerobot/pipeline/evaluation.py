@@ -40,10 +40,10 @@ from kisa_lerobot.data.ground_truth import NoAnnotationsError
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.metrics import aggregate, confusion_counts, mirror_partners
 from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior, align_chain, parse_chain
+from kisa_lerobot.model.inference import segment_from_similarity
 from kisa_lerobot.pipeline.checkpoint import check_library
 from kisa_lerobot.pipeline.predict import (
     prediction_metrics,
-    segment_from_similarity,
     select_peak_config,
     similarity_curves,
     to_native,
@@ -505,7 +505,7 @@ def _write_plots(folder: Path, test, payload, library, max_plots: int) -> list[P
         paths.append(
             plot_confidence(
                 folder / f"{tag}_confidence.png",
-                pred.confidence,
+                pred.frame_confidence,
                 pred.keyframes,
                 ep.truth.keyframes,
                 pred.segment_skills,

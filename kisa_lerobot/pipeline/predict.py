@@ -20,30 +20,11 @@ import torch.nn.functional as F
 from kisa_lerobot.data.annotation import EpisodeAnnotation
 from kisa_lerobot.metrics import aggregate, episode_metrics
 from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior, align_chain
-from kisa_lerobot.model.inference import PeakConfig, Segmentation, find_keyframes, segments_from_keyframes
+from kisa_lerobot.model.inference import PeakConfig, Segmentation, segment_from_similarity
 
 
-@dataclass
-class NativePrediction:
-    """A prediction on native frames: keyframes (last = length - 1), one skill per segment
-    (-1 = unknown / not named), per-frame confidence."""
-
-    length: int
-    keyframes: np.ndarray
-    segment_skills: np.ndarray
-    confidence: np.ndarray
-
-    def to_annotation(self, episode_index: int) -> EpisodeAnnotation:
-        return EpisodeAnnotation.from_keyframes(
-            episode_index, self.length, self.keyframes, self.segment_skills.tolist(), self.confidence
-        )
-
-    def frame_skills(self) -> np.ndarray:
-        counts = np.diff(np.concatenate([[-1], self.keyframes]))
-        return np.repeat(self.segment_skills, counts)
-
-
-def to_native(seg: Segmentation, indices: np.ndarray, length: int) -> NativePrediction:
+def to_native(seg: Segmentation, indices: np.ndarray, length: int) -> Segmentation:
+    """The same segmentation on the episode's ``length`` native frames."""
     indices = np.asarray(indices, dtype=np.int64)
     if seg.length != len(indices) or indices[-1] != length - 1 or indices[0] != 0:
         raise ValueError(
@@ -52,20 +33,22 @@ def to_native(seg: Segmentation, indices: np.ndarray, length: int) -> NativePred
         )
     kf = indices[seg.keyframes]
     conf = np.interp(np.arange(length), indices, seg.frame_confidence).astype(np.float32)
-    return NativePrediction(length, kf, np.asarray(seg.segment_skills, dtype=np.int64), conf)
+    return Segmentation(length, kf, seg.segment_skills, conf)
 
 
 def prediction_metrics(
-    pred: NativePrediction, truth: EpisodeAnnotation, with_skills: bool, mirror_of=None
+    pred: Segmentation | EpisodeAnnotation, truth: EpisodeAnnotation, with_skills: bool, mirror_of=None
 ) -> dict[str, float]:
-    """Table-1 figures of one episode (``*_100`` = paper protocol, ``*_native`` = frames; ``strict_*``
-    on interior keyframes beside the paper-compatible all-keyframe figures; ``mirror_of``: the
-    library's ``metrics.mirror_partners``, for the mirror-pair error)."""
+    """Table-1 figures of one episode's native-frame prediction (a ``Segmentation`` or an annotation
+    written by any annotator): ``*_100`` = paper protocol, ``*_native`` = frames; ``strict_*`` on
+    interior keyframes beside the paper-compatible all-keyframe figures; ``mirror_of``: the
+    library's ``metrics.mirror_partners``, for the mirror-pair error."""
+    skills = pred.skill_index if isinstance(pred, EpisodeAnnotation) else pred.frame_skills()
     return episode_metrics(
         pred.keyframes,
         truth.keyframes,
         truth.length,
-        pred.frame_skills() if with_skills else None,
+        np.asarray(skills) if with_skills else None,
         np.asarray(truth.skill_index) if with_skills else None,
         mirror_of=mirror_of,
     )
@@ -82,14 +65,6 @@ def similarity_curves(module, episodes, text_embeddings: torch.Tensor, device="c
         v = module(ep.embeddings.float()[None].to(device))[0]
         out.append((F.normalize(v, dim=-1) @ text.T).double().cpu().numpy())
     return out
-
-
-def segment_from_similarity(sim: np.ndarray, peak: PeakConfig) -> Segmentation:
-    f = sim.max(axis=1)
-    tail = peak.distance if peak.tail is None else peak.tail
-    return segments_from_keyframes(
-        find_keyframes(f, peak), sim, len(f), peak.unknown_floor, peak.segment_skill, tail
-    )
 
 
 PEAK_CRITERIA = {

@@ -29,7 +29,7 @@ from kisa_lerobot.data.ground_truth import NoAnnotationsError
 from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.model.batch import EpisodeBatch
 from kisa_lerobot.model.chain_alignment import DurationPrior
-from kisa_lerobot.model.inference import PeakConfig
+from kisa_lerobot.model.inference import PeakConfig, segment_from_similarity
 from kisa_lerobot.model.losses import LossConfig, kisa_loss
 from kisa_lerobot.model.lr_schedule import LR_SCHEDULES, lr_factor
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
@@ -47,7 +47,6 @@ from kisa_lerobot.pipeline.predict import (
     ChainSearchConfig,
     PeakSearchConfig,
     prediction_metrics,
-    segment_from_similarity,
     select_chain_alignment,
     select_peak_config,
     similarity_curves,

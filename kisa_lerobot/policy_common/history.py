@@ -1,16 +1,68 @@
-"""Rollout-time history window, so ``select_action`` feeds the model what training fed it.
+"""The (state, action) history window of LCBC and LISA, in training and at rollout, read one way.
 
 Training samples a window of the last ``T`` frames through LeRobot's ``delta_timestamps``
-(frames before the episode start are padded and masked). At rollout the policy sees one frame
-per call, so this buffer keeps, per environment row, the last ``T`` (normalised) states, the
-actions the policy emitted, optional per-step extras (LISA's skill), and a step counter. A row
+(frames before the episode start are padded and masked): ``training_window`` turns a batch into
+that window and ``window_bc_loss`` is the behaviour-cloning loss over its valid positions. At
+rollout the policy sees one frame per call, so ``RolloutHistory`` keeps, per environment row, the
+last ``T`` (normalised) states, the actions the policy emitted, optional per-step extras (LISA's
+skill), and a step counter, so ``select_action`` feeds the model what training fed it. A row
 restarts when the batch size changes, on ``reset()``, or when that row's instruction changes
 (the CALVIN protocol issues the next instruction of a chain without resetting the env).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
+import torch.nn.functional as F
+from lerobot.utils.constants import ACTION
+
+from kisa_lerobot.policy_common.features import gather_states, tasks_of
+
+
+@dataclass
+class TrainingWindow:
+    """A batch as windows: states [B, T, S], actions [B, T, A], ``valid`` [B, T] (the state is a real
+    frame), ``action_valid`` [B, T] (its action too), one instruction per sample."""
+
+    states: torch.Tensor
+    actions: torch.Tensor
+    valid: torch.Tensor
+    action_valid: torch.Tensor
+    tasks: list[str]
+
+
+def training_window(batch: dict, config) -> TrainingWindow:
+    """The window of a training batch; a batch of single frames becomes windows of one."""
+    states, valid = gather_states(batch, config)
+    if states.ndim == 2:
+        states, valid = (
+            states[:, None],
+            torch.ones(states.shape[0], 1, dtype=torch.bool, device=states.device),
+        )
+    actions = batch[ACTION].float()
+    if actions.ndim == 2:
+        actions = actions[:, None]
+    action_valid = valid & ~batch[ACTION + "_is_pad"].bool() if ACTION + "_is_pad" in batch else valid
+    return TrainingWindow(states, actions, valid, action_valid, tasks_of(batch, states.shape[0]))
+
+
+def window_bc_loss(pred: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Per-sample MSE [B] of the predicted actions [B, T, A], averaged over the window positions in
+    ``mask`` [B, T]."""
+    err = F.mse_loss(pred, actions, reduction="none").mean(-1)  # [B, T]
+    w = mask.float()
+    return (err * w).sum(1) / w.sum(1).clamp(min=1.0)
+
+
+def current_state(batch: dict, config) -> tuple[torch.Tensor, list[str]]:
+    """The rollout's current state [B, S] (the last frame when the batch holds a window) and its
+    instructions."""
+    state, _ = gather_states(batch, config)
+    if state.ndim == 3:
+        state = state[:, -1]
+    return state, tasks_of(batch, state.shape[0])
 
 
 class RolloutHistory:
@@ -67,3 +119,10 @@ class RolloutHistory:
         """Store the action [B, A] chosen for the current state and advance the step counters."""
         self.actions[:, -1] = action
         self.steps += 1
+
+    def act(self, model, prefix: torch.Tensor, state_condition: torch.Tensor | None = None) -> torch.Tensor:
+        """Run the decision transformer over the window, record and return the current action [B, 1, A]."""
+        pred = model(self.states, self.actions, prefix, self.valid, state_condition=state_condition)
+        action = pred[:, -1]
+        self.record_action(action)
+        return action[:, None]

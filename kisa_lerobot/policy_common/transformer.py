@@ -18,6 +18,8 @@ import torch
 from einops import rearrange
 from torch import nn
 
+from kisa_lerobot.policy_common.features import action_dim, state_dim
+
 
 def causal_encoder(d_model: int, n_heads: int, n_layers: int, dropout: float) -> nn.TransformerEncoder:
     """Pre-norm GELU transformer encoder (masking is supplied per call)."""
@@ -59,6 +61,20 @@ class DecisionTransformer(nn.Module):
         self.encoder = causal_encoder(d_model, n_heads, n_layers, dropout)
         self.output_norm = nn.LayerNorm(d_model)
         self.head = nn.Linear(d_model, action_dim)
+
+    @classmethod
+    def for_policy(cls, config, n_layers: int) -> DecisionTransformer:
+        """The window model of an LCBC / LISA config (``HistoryWindowConfig`` fields)."""
+        return cls(
+            state_dim(config),
+            action_dim(config),
+            config.context_length,
+            d_model=config.d_model,
+            n_heads=config.n_heads,
+            n_layers=n_layers,
+            dropout=config.dropout,
+            action_tokens=config.action_history,
+        )
 
     def forward(
         self,

@@ -105,23 +105,13 @@ def write_variant(
 
 
 def _annotation_quality(pred: dict, truth: dict) -> dict[str, float]:
-    """Table-1 figures of an annotator on the policy demos (whose oracle ground truth is known)."""
-    import numpy as np
+    """Mean Table-1 figures (``prediction_metrics``, every column it has) of an annotator on the policy
+    demos, whose oracle ground truth is known."""
+    from kisa_lerobot.metrics import aggregate
+    from kisa_lerobot.pipeline.predict import prediction_metrics
 
-    from kisa_lerobot.metrics import aggregate, episode_metrics
-
-    rows = [
-        episode_metrics(
-            p.keyframes,
-            truth[e].keyframes,
-            p.length,
-            np.asarray(p.skill_index),
-            np.asarray(truth[e].skill_index),
-        )
-        for e, p in pred.items()
-    ]
-    stats = aggregate(rows)
-    return {k: stats[k]["mean"] for k in ("f1_100", "number_error", "top1") if k in stats}
+    stats = aggregate(prediction_metrics(p, truth[e], with_skills=True) for e, p in pred.items())
+    return {k: v["mean"] for k, v in stats.items()}
 
 
 def _instruction_only(ds, results: dict, annotator) -> dict:

@@ -149,12 +149,6 @@ def lerobot_train_executable() -> str:
     return found
 
 
-def default_device() -> str:
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
 def _env(threads: int) -> dict[str, str]:
     return {
         **os.environ,

@@ -189,10 +189,6 @@ def _build_tasks() -> dict[str, Task]:
 TASKS: dict[str, Task] = _build_tasks()
 
 
-def task_names() -> tuple[str, ...]:
-    return tuple(TASKS)
-
-
 def get_task(name: str) -> Task:
     try:
         return TASKS[name]

@@ -9,13 +9,11 @@ actions (normalised space) at every non-padded position of the window. At rollou
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION
 from torch import nn
 
-from kisa_lerobot.policy_common.features import action_dim, gather_states, state_dim, tasks_of
-from kisa_lerobot.policy_common.history import RolloutHistory
+from kisa_lerobot.policy_common.features import action_dim, state_dim
+from kisa_lerobot.policy_common.history import RolloutHistory, current_state, training_window, window_bc_loss
 from kisa_lerobot.policy_common.text import TEXT_DIM, get_instruction_embedder
 from kisa_lerobot.policy_common.transformer import DecisionTransformer
 
@@ -36,16 +34,7 @@ class LCBCPolicy(PreTrainedPolicy):
         self.instruction_proj = nn.Sequential(
             nn.Linear(TEXT_DIM, config.d_model), nn.LayerNorm(config.d_model)
         )
-        self.model = DecisionTransformer(
-            self.state_dim,
-            self.action_dim,
-            config.context_length,
-            d_model=config.d_model,
-            n_heads=config.n_heads,
-            n_layers=config.n_layers,
-            dropout=config.dropout,
-            action_tokens=config.action_history,
-        )
+        self.model = DecisionTransformer.for_policy(config, config.n_layers)
         self.history = RolloutHistory(config.context_length)
 
     def get_optim_params(self) -> list[dict]:
@@ -58,38 +47,19 @@ class LCBCPolicy(PreTrainedPolicy):
         return self.instruction_proj(self.text.pooled(tasks, device))[:, None]
 
     def forward(self, batch: dict, reduction: str = "mean") -> tuple[torch.Tensor, dict]:
-        states, valid = gather_states(batch, self.config)
-        if states.ndim == 2:  # a single frame: a window of one
-            states, valid = (
-                states[:, None],
-                torch.ones(states.shape[0], 1, dtype=torch.bool, device=states.device),
-            )
-        actions = batch[ACTION].float()
-        if actions.ndim == 2:
-            actions = actions[:, None]
-        if ACTION + "_is_pad" in batch:
-            valid = valid & ~batch[ACTION + "_is_pad"].bool()
-        prefix = self._prefix(tasks_of(batch, states.shape[0]), states.device)
-        pred = self.model(states, actions, prefix, valid)
-        err = F.mse_loss(pred, actions, reduction="none").mean(-1)  # [B, T]
-        w = valid.float()
-        per_sample = (err * w).sum(1) / w.sum(1).clamp(min=1.0)
+        w = training_window(batch, self.config)
+        prefix = self._prefix(w.tasks, w.states.device)
+        pred = self.model(w.states, w.actions, prefix, w.action_valid)
+        per_sample = window_bc_loss(pred, w.actions, w.action_valid)
         loss = per_sample if reduction == "none" else per_sample.mean()
         return loss, {"bc_loss": float(per_sample.mean().detach())}
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **kwargs) -> torch.Tensor:
         """The action for the current frame, [B, 1, A]; updates the rollout history."""
-        state, _ = gather_states(batch, self.config)
-        if state.ndim == 3:
-            state = state[:, -1]
-        tasks = tasks_of(batch, state.shape[0])
+        state, tasks = current_state(batch, self.config)
         self.history.push(state, tasks, self.action_dim)
-        h = self.history
-        pred = self.model(h.states, h.actions, self._prefix(tasks, state.device), h.valid)
-        action = pred[:, -1]
-        h.record_action(action)
-        return action[:, None]
+        return self.history.act(self.model, self._prefix(tasks, state.device))
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> torch.Tensor:

@@ -32,8 +32,8 @@ from kisa_lerobot.policy_common.annotations import (
     require_annotated,
     table_fingerprint,
 )
-from kisa_lerobot.policy_common.features import action_dim, gather_states, state_dim, tasks_of
-from kisa_lerobot.policy_common.history import RolloutHistory
+from kisa_lerobot.policy_common.features import action_dim, state_dim
+from kisa_lerobot.policy_common.history import RolloutHistory, current_state, training_window, window_bc_loss
 from kisa_lerobot.policy_common.text import TEXT_DIM, get_instruction_embedder
 from kisa_lerobot.policy_common.transformer import DecisionTransformer, causal_encoder, encode_after_prefix
 
@@ -134,16 +134,7 @@ class LISAPolicy(PreTrainedPolicy):
                 dead_code_threshold_ratio=config.vq_dead_code_ratio,
             )
             self.code_proj = nn.Linear(config.code_dim, config.d_model)
-        self.policy = DecisionTransformer(
-            self.state_dim,
-            self.action_dim,
-            config.context_length,
-            d_model=config.d_model,
-            n_heads=config.n_heads,
-            n_layers=config.policy_layers,
-            dropout=config.dropout,
-            action_tokens=config.action_history,
-        )
+        self.policy = DecisionTransformer.for_policy(config, config.policy_layers)
         self.history = RolloutHistory(config.context_length)
         self._current: torch.Tensor | None = None  # per env row: skill index [B] or code [B, code_dim]
 
@@ -242,20 +233,11 @@ class LISAPolicy(PreTrainedPolicy):
         return self.skill_embedding(idx)
 
     def forward(self, batch: dict, reduction: str = "mean") -> tuple[torch.Tensor, dict]:
-        states, valid = gather_states(batch, self.config)
-        if states.ndim == 2:
-            states, valid = (
-                states[:, None],
-                torch.ones(states.shape[0], 1, dtype=torch.bool, device=states.device),
-            )
-        actions = batch[ACTION].float()
-        if actions.ndim == 2:
-            actions = actions[:, None]
-        act_valid = valid & ~batch[ACTION + "_is_pad"].bool() if ACTION + "_is_pad" in batch else valid
+        w = training_window(batch, self.config)
+        states, actions, valid, act_valid = w.states, w.actions, w.valid, w.action_valid
         b, t = states.shape[:2]
         device = states.device
-        tasks = tasks_of(batch, b)
-        text, text_mask = self._instruction(tasks, device)
+        text, text_mask = self._instruction(w.tasks, device)
         j0 = self._decision_positions(batch, t, device)
         rows = torch.arange(b, device=device)
         hl_valid = valid & (torch.arange(t, device=device)[None] <= j0[:, None])
@@ -285,9 +267,7 @@ class LISAPolicy(PreTrainedPolicy):
             info["codes_used"] = float(torch.unique(codes).numel())
 
         pred = self.policy(states, actions, prefix, valid, state_condition=cond)
-        err = F.mse_loss(pred, actions, reduction="none").mean(-1)
-        w = bc_mask.float()
-        bc = (err * w).sum(1) / w.sum(1).clamp(min=1.0)
+        bc = window_bc_loss(pred, actions, bc_mask)
         per_sample = bc + hl_loss
         info["bc_loss"] = float(bc.mean().detach())
         info["vq_loss" if self.vq is not None else "skill_ce"] = float(hl_loss.mean().detach())
@@ -308,11 +288,8 @@ class LISAPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **kwargs) -> torch.Tensor:
         """The action for the current frame, [B, 1, A]; a new skill is chosen every H steps per row."""
-        state, _ = gather_states(batch, self.config)
-        if state.ndim == 3:
-            state = state[:, -1]
+        state, tasks = current_state(batch, self.config)
         b = state.shape[0]
-        tasks = tasks_of(batch, b)
         h = self.history
         restarted = h.push(state, tasks, self.action_dim)
         due = restarted | (torch.remainder(h.steps, self.config.horizon) == 0)
@@ -333,10 +310,7 @@ class LISAPolicy(PreTrainedPolicy):
             code_vec = self.code_proj(self._current)
             cond = code_vec[:, None].expand(b, self.config.context_length, -1)
             prefix = code_vec[:, None]
-        pred = self.policy(h.states, h.actions, prefix, h.valid, state_condition=cond)
-        action = pred[:, -1]
-        h.record_action(action)
-        return action[:, None]
+        return h.act(self.policy, prefix, state_condition=cond)
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> torch.Tensor:
