@@ -213,6 +213,22 @@ def iter_episodes(
         )
 
 
+def frames_at(dataset, episode_index: int, camera_key: str, frame_indices) -> np.ndarray:
+    """uint8 [K, H, W, 3]: the frames ``frame_indices`` (within the episode, ascending) of one camera,
+    decoded without decoding the rest of the episode's frames into memory (a report's filmstrip)."""
+    _check_camera(dataset, camera_key)
+    frames = [int(f) for f in frame_indices]
+    if not frames:
+        return np.zeros((0, 1, 1, 3), dtype=np.uint8)
+    start = int(dataset.meta.episodes[int(episode_index)]["dataset_from_index"])
+    rows = [_relative_rows(dataset, start + f, start + f + 1)[0] for f in frames]
+    hf = dataset.hf_dataset
+    if dataset.meta.features[camera_key]["dtype"] == "image":
+        return _image_episode(hf.select_columns([camera_key]).with_format(None).select(rows)[camera_key])
+    stamps = hf.select_columns(["timestamp"]).with_format("numpy")[rows]["timestamp"]
+    return _decode_video_episode(dataset, int(episode_index), camera_key, np.asarray(stamps, np.float32))
+
+
 def _relative_rows(dataset, start: int, stop: int) -> list[int]:
     """Row positions in ``dataset.hf_dataset`` of absolute frame indices start..stop-1 (the hf
     dataset holds only the loaded episodes when ``episodes=`` was given to LeRobotDataset)."""

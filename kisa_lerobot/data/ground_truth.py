@@ -107,16 +107,19 @@ def _segments_from_columns(keyframe: np.ndarray, skill: np.ndarray) -> tuple[Seg
     return segs
 
 
-def read_annotations(dataset, library: SkillLibrary | None = None) -> dict[int, EpisodeAnnotation]:
+def read_annotations(
+    dataset, library: SkillLibrary | None = None, from_rows: bool = False
+) -> dict[int, EpisodeAnnotation]:
     """Annotations of every (loaded) episode of ``dataset``, keyed by episode index.
 
     ``library`` is only needed for datasets that carry subtask rows but not our columns; by default it
-    is read from the dataset's ``meta/skills.json``.
+    is read from the dataset's ``meta/skills.json``. ``from_rows=True`` reads the subtask rows alone
+    even where our columns exist (e.g. another annotator's rows kept beside ours, to compare them).
     """
     from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
     features = dataset.meta.features
-    has_columns = all(k in features for k in (KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE))
+    has_columns = not from_rows and all(k in features for k in (KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE))
     has_language = LANGUAGE_PERSISTENT in features
     if not has_columns and not has_language:
         raise NoAnnotationsError(
@@ -163,6 +166,25 @@ def read_annotations(dataset, library: SkillLibrary | None = None) -> dict[int, 
                 )
             out[ep_idx] = _annotation_from_rows(ep_idx, n, rows, timestamps, library, dataset.repo_id)
     return out
+
+
+def subtask_texts(dataset) -> list[str]:
+    """Every distinct ``content`` of the dataset's subtask rows, in order of first appearance: the
+    skills of a dataset labelled by another tool (e.g. ``lerobot-annotate``), which has no library."""
+    import pyarrow.parquet as pq
+    from lerobot.datasets.language import LANGUAGE_PERSISTENT
+
+    if LANGUAGE_PERSISTENT not in dataset.meta.features:
+        return []
+    seen: dict[str, None] = {}
+    for path in sorted((Path(dataset.root) / "data").glob("*/*.parquet")):
+        table = pq.read_table(path, columns=["episode_index", LANGUAGE_PERSISTENT])
+        _, first = np.unique(table.column("episode_index").to_numpy(), return_index=True)
+        for rows in table.column(LANGUAGE_PERSISTENT).take(first).to_pylist():
+            for r in rows or []:
+                if r.get("style") == SUBTASK_STYLE and r.get("content") is not None:
+                    seen.setdefault(str(r["content"]), None)
+    return list(seen)
 
 
 def _skill_text(library: SkillLibrary, skill: int) -> str | None:
