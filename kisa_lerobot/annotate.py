@@ -17,16 +17,20 @@ Keyframes, per-frame skills and confidence are added as columns, the library and
 episodes; the others are copied as the source has them. Episodes are streamed one at a time.
 ``--align_to_task=true``: where each episode's task lists its subtasks ("open the drawer, then turn on
 the green led"), the segments are those skills in that order and KISA only places their boundaries.
+
+``--executor=local --workers=N`` (or ``--executor=slurm --slurm.partition=P``) shards the episodes
+over datatrove (``kisa_lerobot.pipeline.sharded_annotation``); the output is the serial run's.
 """
 
 from dataclasses import dataclass
 from pathlib import Path
 
 from kisa_lerobot.cli import ConfigError, OutputExistsError, command
+from kisa_lerobot.sharding import ShardedJobConfig
 
 
 @dataclass
-class AnnotateConfig:
+class AnnotateConfig(ShardedJobConfig):
     checkpoint: str = "outputs/kisa/checkpoint"
     # the source dataset: its hub repo id and / or its local folder (meta/, data/, videos/); without
     # root, LeRobot looks in $HF_LEROBOT_HOME/<repo_id> and downloads it there when missing
@@ -53,6 +57,9 @@ class AnnotateConfig:
     cache_dir: str | None = None
     overwrite: bool = False
     device: str = "auto"
+    # CPU threads of torch (default: torch's own, all cores). Float sums depend on the thread
+    # count, so a sharded run equals the serial run byte for byte when both use the same value
+    torch_threads: int | None = None
 
 
 def source_repo_id(cfg: AnnotateConfig) -> str:
@@ -70,7 +77,7 @@ def output_paths(cfg: AnnotateConfig) -> tuple[str, Path]:
     return new_repo_id, HF_LEROBOT_HOME / new_repo_id
 
 
-def run(cfg: AnnotateConfig) -> Path:
+def run(cfg: AnnotateConfig) -> Path | None:
     # every check that needs no model comes first, before torch and LeRobot are even imported
     if cfg.root is None and cfg.repo_id is None:
         raise ConfigError(
@@ -82,6 +89,7 @@ def run(cfg: AnnotateConfig) -> Path:
         )
     if cfg.episodes is not None and not cfg.episodes:
         raise ConfigError("--episodes is empty; list the episodes to annotate, or leave it out for all.")
+    cfg.check()  # the sharding flags
     new_repo_id, output_dir = output_paths(cfg)
     if output_dir.exists() and not cfg.overwrite:
         raise OutputExistsError(
@@ -94,9 +102,18 @@ def run(cfg: AnnotateConfig) -> Path:
         read_local_info(cfg.root)
     library = SkillLibrary.load(cfg.skill_library) if cfg.skill_library else None  # bad file: fail first
 
+    if cfg.executor is not None:
+        from kisa_lerobot.pipeline.sharded_annotation import annotate_sharded
+
+        return annotate_sharded(cfg, library, new_repo_id, output_dir)
+
+    import torch
+
     from kisa_lerobot.data import open_dataset
     from kisa_lerobot.pipeline.annotator import KisaAnnotator
 
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
     annotator = KisaAnnotator.from_pretrained(cfg.checkpoint, device=cfg.device)
     dataset = open_dataset(cfg.repo_id, root=cfg.root)
     return annotator.annotate_dataset(
@@ -119,6 +136,11 @@ def run(cfg: AnnotateConfig) -> Path:
 @command("kisa-annotate")
 def main(cfg: AnnotateConfig) -> None:
     path = run(cfg)
+    if path is None:
+        print(
+            f"SLURM jobs submitted; the annotated dataset appears at {output_paths(cfg)[1]} when the merge ends."
+        )
+        return
     print(f"annotated dataset: {path}")
     if cfg.push_to_hub:
         print(f"pushed as {output_paths(cfg)[0]}")

@@ -149,40 +149,70 @@ def run_sharded(
     Without an executor the ranks run in this process; a rank whose ``is_done(rank)`` is true is
     skipped (the shard itself is the marker there)."""
     cfg.check()
+    if cfg.executor == "slurm":
+        submit_slurm(cfg, shard_fn, merge_fn, work_dir, name)
+        return False
+    run_shards(cfg, shard_fn, work_dir, name)
+    run_merge(cfg, merge_fn, work_dir, name)
+    return True
+
+
+def run_shards(
+    cfg: ShardedJobConfig, shard_fn: Callable[[int, int], None], work_dir: Path, name: str
+) -> None:
+    """Every rank of ``cfg.world_size`` that has not completed, in this process (no executor) or on
+    datatrove's ``LocalPipelineExecutor`` with ``cfg.workers`` processes."""
     world = cfg.world_size
-    logs = work_dir / "logs"
     if cfg.executor is None:
         done = getattr(shard_fn, "is_done", lambda rank: False)
         for rank in range(world):
             if not done(rank):
                 shard_fn(rank, world)
-        merge_fn(0, 1)
-        return True
-    if cfg.executor == "local":
-        from datatrove.executor import LocalPipelineExecutor
+        return
+    from datatrove.executor import LocalPipelineExecutor
 
-        shards = LocalPipelineExecutor(
-            [_step(shard_fn, f"{name} shards")],
-            tasks=world,
-            workers=min(cfg.workers, world),
-            logging_dir=str(logs / "shards"),
-            start_method=cfg.start_method,
+    logs = work_dir / "logs" / "shards"
+    shards = LocalPipelineExecutor(
+        [_step(shard_fn, f"{name} shards")],
+        tasks=world,
+        workers=min(cfg.workers, world),
+        logging_dir=str(logs),
+        start_method=cfg.start_method,
+    )
+    shards.run()
+    missing = shards.get_incomplete_ranks()
+    if missing:
+        raise ShardingError(
+            f"Ranks {missing} of {name} did not complete (logs in {logs}); rerun the same command to resume them."
         )
-        shards.run()
-        missing = shards.get_incomplete_ranks()
-        if missing:
-            raise ShardingError(
-                f"Ranks {missing} of {name} did not complete (logs in {logs / 'shards'}); rerun the same "
-                "command to resume them."
-            )
-        merge = LocalPipelineExecutor(
-            [_step(merge_fn, f"{name} merge")], tasks=1, workers=1, logging_dir=str(logs / "merge")
-        )
-        merge.run()
-        return True
+
+
+def run_merge(cfg: ShardedJobConfig, merge_fn: Callable[[int, int], None], work_dir: Path, name: str) -> None:
+    """The final step, once, in this process (through datatrove when an executor is set, so that
+    its completion marker records the finished job)."""
+    if cfg.executor is None:
+        merge_fn(0, 1)
+        return
+    from datatrove.executor import LocalPipelineExecutor
+
+    merge = LocalPipelineExecutor(
+        [_step(merge_fn, f"{name} merge")], tasks=1, workers=1, logging_dir=str(work_dir / "logs" / "merge")
+    )
+    merge.run()
+
+
+def submit_slurm(
+    cfg: ShardedJobConfig,
+    shard_fn: Callable[[int, int], None],
+    merge_fn: Callable[[int, int], None],
+    work_dir: Path,
+    name: str,
+) -> None:
+    """Submit the ranks as a SLURM array job and the merge as a job depending on it."""
     from datatrove.executor.slurm import SlurmPipelineExecutor
 
     s = cfg.slurm
+    logs = work_dir / "logs"
     common = dict(
         partition=s.partition,
         cpus_per_task=s.cpus_per_task,
@@ -193,7 +223,7 @@ def run_sharded(
     )
     shards = SlurmPipelineExecutor(
         [_step(shard_fn, f"{name} shards")],
-        tasks=world,
+        tasks=cfg.world_size,
         workers=cfg.workers,
         time=s.time,
         job_name=f"{s.job_name}_{name}_shards",
@@ -211,4 +241,3 @@ def run_sharded(
         **common,
     )
     merge.run()  # submits the shard array first, then the merge with a dependency on it
-    return False

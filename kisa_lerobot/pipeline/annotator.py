@@ -51,6 +51,20 @@ class EpisodeTooShortError(UserError, ValueError):
     """An episode with fewer than 2 frames has no boundary to find."""
 
 
+def selected_episodes(dataset, episodes: list[int] | None) -> list[int] | None:
+    """``episodes`` sorted and deduplicated (None: all), or an error naming those not in ``dataset``."""
+    if episodes is None:
+        return None
+    total = int(dataset.meta.total_episodes)
+    unknown = sorted({int(e) for e in episodes} - set(range(total)))
+    if unknown:
+        raise ConfigError(
+            f"Episodes {unknown[:20]} are not in {dataset.repo_id}, which has episodes 0..{total - 1}; "
+            "pass indices from that range."
+        )
+    return sorted({int(e) for e in episodes})
+
+
 @dataclass
 class VideoAnnotation:
     """KISA's output for one video of ``length`` native frames.
@@ -258,6 +272,37 @@ class KisaAnnotator:
         return self.annotate_embeddings(emb, indices, length, task=task)
 
     # ---- datasets ----------------------------------------------------------------------------------
+    def check_episodes(
+        self,
+        dataset,
+        camera_key: str,
+        episodes: list[int],
+        align_to_task: bool = False,
+        task_separator: str = DEFAULT_SEPARATOR,
+    ) -> dict[int, str]:
+        """Every check that needs no decoding, for ``episodes`` of ``dataset``: the camera(s), episode
+        lengths and, with ``align_to_task``, each task string's chain of skills. Returns the task
+        strings (empty without ``align_to_task``)."""
+        check_camera(dataset, camera_key)
+        self._check_camera_count(camera_key)
+        for e in episodes:  # checked up front: nothing is decoded for a dataset that will fail
+            n = int(dataset.meta.episodes[e]["length"])
+            if n == 0:
+                raise EmptyEpisodeError(
+                    f"Episode {e} of {dataset.repo_id} has 0 frames; drop it before annotating."
+                )
+            if n < 2:
+                raise EpisodeTooShortError(
+                    f"Episode {e} of {dataset.repo_id} has 1 frame; KISA needs at least 2. Drop it first "
+                    "(lerobot.datasets.dataset_tools.delete_episodes)."
+                )
+        tasks = {e: episode_task(dataset, e) for e in episodes} if align_to_task else {}
+        if align_to_task:  # every task checked before any decoding
+            self.checkpoint.chain_aligner()
+            for e, task in tasks.items():
+                self._task_order(task, task_separator, f"Episode {e} of {dataset.repo_id}")
+        return tasks
+
     def annotate_episodes(
         self,
         dataset,
@@ -276,26 +321,9 @@ class KisaAnnotator:
         from kisa_lerobot.encoders.embed import embed_dataset_episodes
 
         camera_key = camera_key or self.checkpoint.camera_key
-        check_camera(dataset, camera_key)
-        self._check_camera_count(camera_key)
         total = int(dataset.meta.total_episodes)
         wanted = list(range(total)) if episodes is None else [int(e) for e in episodes]
-        for e in wanted:  # checked up front: nothing is decoded for a dataset that will fail
-            n = int(dataset.meta.episodes[e]["length"])
-            if n == 0:
-                raise EmptyEpisodeError(
-                    f"Episode {e} of {dataset.repo_id} has 0 frames; drop it before annotating."
-                )
-            if n < 2:
-                raise EpisodeTooShortError(
-                    f"Episode {e} of {dataset.repo_id} has 1 frame; KISA needs at least 2. Drop it first "
-                    "(lerobot.datasets.dataset_tools.delete_episodes)."
-                )
-        tasks = {e: episode_task(dataset, e) for e in wanted} if align_to_task else {}
-        if align_to_task:  # every task checked before any decoding
-            self.checkpoint.chain_aligner()
-            for e, task in tasks.items():
-                self._task_order(task, task_separator, f"Episode {e} of {dataset.repo_id}")
+        tasks = self.check_episodes(dataset, camera_key, wanted, align_to_task, task_separator)
         times = times if times is not None else PhaseTimes()
         encoder = TimedVisionEncoder(self.vision_encoder, times)
         cache = EmbeddingCache(cache_dir) if cache_dir else None
@@ -351,8 +379,7 @@ class KisaAnnotator:
         segments follow the skills each episode's task names (see ``annotate_embeddings``).
         ``episodes``: annotate only those; the others are copied as the source has them.
         ``keep_subtasks``: keep the source's subtask rows (see ``write_annotated_dataset``)."""
-        from kisa_lerobot.data import open_dataset, write_annotated_dataset
-        from kisa_lerobot.data.writer import default_provenance
+        from kisa_lerobot.data import open_dataset
 
         check_library(self.library, skill_library)
         if isinstance(dataset, str | Path):
@@ -366,15 +393,7 @@ class KisaAnnotator:
             raise ConfigError(
                 "push_to_hub needs a repo id: pass repo_id (or hub_repo_id), e.g. 'user/my_dataset'."
             )
-        if episodes is not None:
-            total = int(dataset.meta.total_episodes)
-            unknown = sorted({int(e) for e in episodes} - set(range(total)))
-            if unknown:
-                raise ConfigError(
-                    f"Episodes {unknown[:20]} are not in {dataset.repo_id}, which has episodes 0..{total - 1}; "
-                    "pass indices from that range."
-                )
-            episodes = sorted({int(e) for e in episodes})
+        episodes = selected_episodes(dataset, episodes)
         times = times if times is not None else PhaseTimes()
         annotations = {
             e: r.to_episode_annotation(e)
@@ -382,6 +401,47 @@ class KisaAnnotator:
                 dataset, camera_key, cache_dir, episodes, times, progress, align_to_task, task_separator
             )
         }
+        return self.write_annotations(
+            dataset,
+            annotations,
+            output_dir,
+            camera_key=camera_key,
+            repo_id=repo_id,
+            overwrite=overwrite,
+            align_to_task=align_to_task,
+            task_separator=task_separator,
+            episodes=episodes,
+            keep_subtasks=keep_subtasks,
+            times=times,
+            push_to_hub=push_to_hub,
+            hub_repo_id=hub_repo_id,
+            private=private,
+        )
+
+    def write_annotations(
+        self,
+        dataset,
+        annotations: dict[int, EpisodeAnnotation],
+        output_dir: str | Path,
+        camera_key: str | None = None,
+        repo_id: str | None = None,
+        overwrite: bool = False,
+        align_to_task: bool = False,
+        task_separator: str = DEFAULT_SEPARATOR,
+        episodes: list[int] | None = None,
+        keep_subtasks: bool = False,
+        times: PhaseTimes | None = None,
+        push_to_hub: bool = False,
+        hub_repo_id: str | None = None,
+        private: bool = False,
+    ) -> Path:
+        """Write ``annotations`` (of ``episodes``, default every episode of ``dataset``) as its
+        annotated copy at ``output_dir`` with this checkpoint's provenance, and push it if asked: the
+        last step of ``annotate_dataset``, and the merge step of the sharded annotation."""
+        from kisa_lerobot.data import write_annotated_dataset
+        from kisa_lerobot.data.writer import default_provenance
+
+        times = times if times is not None else PhaseTimes()
         provenance = default_provenance(
             annotator="kisa",
             checkpoint_sha256=self.checkpoint.sha256,
