@@ -9,7 +9,7 @@ peaks of ``max_s cos`` and one skill per segment.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import torch
@@ -53,9 +53,19 @@ class FrameAligner:
         )
 
     def fit(
-        self, frames: Sequence[Tensor], frame_skills: Sequence[Tensor], text: Tensor, progress: bool = True
+        self,
+        frames: Sequence[Tensor],
+        frame_skills: Sequence[Tensor],
+        text: Tensor,
+        progress: bool = True,
+        evaluate: Callable[[], float] | None = None,
+        every: int = 200,
+        patience: int = 0,
     ) -> list[float]:
-        """AdamW on random frame minibatches pooled over all episodes; returns the per-step losses."""
+        """AdamW on random frame minibatches pooled over all episodes; returns the per-step losses.
+        With ``evaluate`` (a validation score, higher = better) and ``patience`` > 0, the score is
+        taken every ``every`` steps, training stops after ``patience`` evaluations without a better one
+        and the best weights are kept (``best_step``)."""
         if len(frames) != len(frame_skills) or not frames:
             raise ValueError(
                 "FT- fit needs one per-frame skill tensor per episode, and at least one episode."
@@ -74,7 +84,8 @@ class FrameAligner:
         g = torch.Generator().manual_seed(c.seed)
         self.model.train()
         losses = []
-        for _ in tqdm(range(c.steps), desc="FT- fit", disable=not progress):
+        best_score, best_weights, self.best_step = None, None, c.steps
+        for step in tqdm(range(1, c.steps + 1), desc="FT- fit", disable=not progress):
             idx = torch.randint(len(x), (min(c.batch_frames, len(x)),), generator=g)
             v = F.normalize(self.model(x[idx][None])[0], dim=-1)
             loss = F.cross_entropy(v @ t.T / c.temperature, y[idx])
@@ -82,6 +93,16 @@ class FrameAligner:
             loss.backward()
             opt.step()
             losses.append(loss.item())
+            if evaluate is not None and patience and (step % every == 0 or step == c.steps):
+                score = evaluate()
+                self.model.train()
+                if best_score is None or score > best_score:
+                    best_score, self.best_step = score, step
+                    best_weights = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+                elif step - self.best_step >= patience * every:
+                    break
+        if best_weights is not None:
+            self.model.load_state_dict(best_weights)
         self.model.eval()
         return losses
 

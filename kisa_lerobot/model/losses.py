@@ -83,9 +83,10 @@ class LossConfig:
         return asdict(self)
 
 
-def monotonic_targets(batch: EpisodeBatch) -> Tensor:
-    """float [B, T]: per-true-segment min-max normalised cos(x_i, x_end(i)); 0 in padding."""
-    x = F.normalize(batch.frames.float(), dim=-1)
+def monotonic_targets(batch: EpisodeBatch, visual_dim: int | None = None) -> Tensor:
+    """float [B, T]: per-true-segment min-max normalised cos(x_i, x_end(i)); 0 in padding. Only the
+    first ``visual_dim`` features (the frame embeddings, not a state stream after them) are compared."""
+    x = F.normalize(batch.frames[..., :visual_dim].float(), dim=-1)
     valid = ~batch.padding_mask
     end = batch.segment_end.clamp(min=0)
     x_end = torch.gather(x, 1, end[..., None].expand_as(x))
@@ -304,7 +305,7 @@ def kisa_loss(
     total = contrastive
     if config.use_monotonic:
         pred = (v * text[batch.skill_index.clamp(min=0)]).sum(-1)
-        out["monotonic"] = F.mse_loss(pred[valid], monotonic_targets(batch)[valid])
+        out["monotonic"] = F.mse_loss(pred[valid], monotonic_targets(batch, module.config.input_dim)[valid])
         total = total + config.alpha * out["monotonic"]
     out["contrastive"] = contrastive
     out["loss"] = total

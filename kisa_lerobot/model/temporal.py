@@ -20,6 +20,14 @@ consecutive frames differ by little: handing the module the difference lets it s
 having to learn to subtract through attention from a few hundred demonstrations. It is not in the
 paper, so it is off by default (its Playtable A/B is in docs/results.md).
 
+``state_dim > 0`` adds the robot's own state as a second stream: each frame's input is then
+``[x_i (input_dim), s_i (state_dim)]``; ``s_i`` is normalised with the training dataset's statistics
+(``state_mean`` / ``state_std``, buffers saved with the weights), embedded by a small MLP and added to
+the projected frame features before the first block. Proprioception carries the direction of every
+motion (left / right, push / pull), which globally pooled image features lose. With ``motion`` the
+state's change is fed too. Keeping the state inside the per-frame input means the losses' spliced
+histories and reversed clips carry it along unchanged.
+
 The ``temporal=False`` variant is a per-frame MLP with the same input and output, used for the paper's
 "w/o temporal module" ablation (Table 3).
 """
@@ -58,6 +66,9 @@ class TemporalConfig:
     motion: bool = False
     # Period base of the sinusoidal positional encoding (Vaswani et al.); positions are frame indices.
     max_period: float = 10000.0
+    # robot-state features appended after the frame features (0 = vision only) and their MLP's width
+    state_dim: int = 0
+    state_width: int = 64
 
     def __post_init__(self) -> None:
         for name in ("input_dim", "text_dim", "width", "ff_mult", "num_heads"):
@@ -72,6 +83,11 @@ class TemporalConfig:
         if self.width % 2:
             raise ValueError(
                 f"TemporalConfig.width must be even for the sinusoidal encoding, got {self.width}."
+            )
+        if self.state_dim < 0 or self.state_width <= 0:
+            raise ValueError(
+                f"TemporalConfig.state_dim must be >= 0 and state_width > 0, got {self.state_dim} / "
+                f"{self.state_width}."
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"TemporalConfig.dropout must be in [0, 1), got {self.dropout}.")
@@ -205,20 +221,52 @@ class TemporalModule(nn.Module):
             self.mlp = nn.Sequential(nn.GELU(), nn.Dropout(c.dropout), nn.Linear(c.width, c.width), nn.GELU())
         self.output_norm = nn.LayerNorm(c.width)
         self.output_proj = nn.Linear(c.width, c.text_dim)
+        self.state_mlp = None
+        if c.state_dim:
+            n = 2 * c.state_dim if c.motion else c.state_dim
+            self.state_mlp = nn.Sequential(
+                nn.Linear(n, c.state_width), nn.GELU(), nn.Linear(c.state_width, c.width)
+            )
+            self.register_buffer("state_mean", torch.zeros(c.state_dim))
+            self.register_buffer("state_std", torch.ones(c.state_dim))
+
+    def set_state_stats(self, mean: Tensor, std: Tensor) -> None:
+        """The training dataset's per-feature mean and std of the state stream (std floored at 1e-6)."""
+        self.state_mean.copy_(torch.as_tensor(mean, dtype=torch.float32).reshape(self.config.state_dim))
+        self.state_std.copy_(
+            torch.as_tensor(std, dtype=torch.float32).reshape(self.config.state_dim).clamp(min=1e-6)
+        )
+
+    @property
+    def frame_dim(self) -> int:
+        """Features per frame: the frame embedding plus the state stream."""
+        return self.config.input_dim + self.config.state_dim
 
     def _check_input(self, x: Tensor) -> None:
-        if x.ndim != 3 or x.shape[-1] != self.config.input_dim:
+        if x.ndim != 3 or x.shape[-1] != self.frame_dim:
+            state = f" + {self.config.state_dim} state features" if self.config.state_dim else ""
             raise ValueError(
-                f"TemporalModule expects frame embeddings [B, T, {self.config.input_dim}], got {tuple(x.shape)}; "
-                "check that the checkpoint matches the vision encoder."
+                f"TemporalModule expects frame embeddings [B, T, {self.config.input_dim}{state}], got "
+                f"{tuple(x.shape)}; check that the checkpoint matches the vision encoder and state keys."
             )
 
     def _embed(self, x: Tensor, positions: Tensor, before: Tensor | None = None) -> Tensor:
-        """``before`` [B, Dv]: the frame preceding ``x[:, 0]`` (None: ``x`` starts the episode)."""
+        """``before`` [B, D]: the frame preceding ``x[:, 0]`` (None: ``x`` starts the episode)."""
+        d = self.config.input_dim
+        streams = [x[..., :d], x[..., d:]]  # frame features, robot state (empty without one)
+        prev = None if before is None else [before[:, None, :d], before[:, None, d:]]
+        if self.state_mlp is not None:
+            streams[1] = (streams[1] - self.state_mean) / self.state_std
+            if prev is not None:
+                prev[1] = (prev[1] - self.state_mean) / self.state_std
         if self.config.motion:
-            first = x[:, :1] if before is None else before[:, None]
-            x = torch.cat([x, torch.diff(x, dim=1, prepend=first)], dim=-1)
-        h = self.input_proj(self.input_norm(x))
+            streams = [
+                torch.cat([t, torch.diff(t, dim=1, prepend=t[:, :1] if prev is None else p)], dim=-1)
+                for t, p in zip(streams, prev or [None, None], strict=True)
+            ]
+        h = self.input_proj(self.input_norm(streams[0]))
+        if self.state_mlp is not None:
+            h = h + self.state_mlp(streams[1])
         if self.mlp is not None:
             return self.mlp(h)
         return h + sinusoidal_encoding(positions, self.config.width, self.config.max_period).to(h.dtype)

@@ -181,7 +181,8 @@ class KisaAnnotator:
         task_separator: str = DEFAULT_SEPARATOR,
     ) -> VideoAnnotation:
         """Annotate from frame embeddings [T', Dv] of the native frames ``indices`` of a ``length``-frame
-        episode (as produced by the checkpoint's ``FrameSampling``). With ``task`` (a chain of library
+        episode (as produced by the checkpoint's ``FrameSampling``), followed per frame by the robot
+        state [T', Ds] when the checkpoint has ``state_keys``. With ``task`` (a chain of library
         skills joined by ``task_separator``), the segments are those skills in that order, placed by
         the chain alignment instead of the confidence peaks."""
         order = None if task is None else self._task_order(task, task_separator, episode)
@@ -193,11 +194,17 @@ class KisaAnnotator:
                 "episodes shorter than 2 frames (lerobot.datasets.dataset_tools.delete_episodes)."
             )
         emb = torch.as_tensor(embeddings).float()
-        if emb.ndim != 2 or emb.shape[1] != self.checkpoint.input_dim:
+        if emb.ndim != 2 or emb.shape[1] != self.module.frame_dim:
+            state = self.checkpoint.state_keys
             raise CheckpointMismatchError(
                 f"{episode}: embeddings of shape {tuple(emb.shape)} do not fit this checkpoint, which expects "
-                f"[T, {self.checkpoint.input_dim}] features of {self.checkpoint.vision.id} "
-                f"(cameras {self.checkpoint.cameras})."
+                f"[T, {self.module.frame_dim}] features of {self.checkpoint.vision.id} "
+                f"(cameras {self.checkpoint.cameras})"
+                + (
+                    f" followed by the robot state {state} ({self.checkpoint.temporal.state_dim})."
+                    if state
+                    else "."
+                )
             )
         if not torch.isfinite(emb).all():
             bad = int((~torch.isfinite(emb)).any(dim=-1).sum())
@@ -232,9 +239,12 @@ class KisaAnnotator:
         frames: np.ndarray | dict[str, np.ndarray],
         skill_library: SkillLibrary | None = None,
         task: str | None = None,
+        state: np.ndarray | None = None,
     ) -> VideoAnnotation:
         """Annotate uint8 frames [T, H, W, 3]; for a checkpoint that watches several cameras, a dict
         ``{camera_key: frames}`` with every camera of ``checkpoint.cameras``, all of the same length.
+        ``state``: float [T, Ds], the robot state of every frame (the checkpoint's ``state_keys``, in
+        order), required by a checkpoint trained with them.
         ``skill_library`` (optional) must equal the checkpoint's; a different one is refused with the
         list of differences. ``task`` (optional): the instruction as a chain of library skills, to
         align the segments to (see ``annotate_embeddings``)."""
@@ -267,9 +277,20 @@ class KisaAnnotator:
             raise EmptyEpisodeError("The video has 0 frames; there is nothing to annotate.")
         if length < 2:
             raise EpisodeTooShortError("The video has 1 frame; KISA needs at least 2 frames.")
+        keys, dim = self.checkpoint.state_keys, self.checkpoint.temporal.state_dim
+        if keys and (state is None or np.shape(state) != (length, dim)):
+            raise ValueError(
+                f"This checkpoint also reads the robot state {keys} ({dim} features a frame); pass "
+                f"annotate_video state= as a float array [{length}, {dim}], got "
+                f"{None if state is None else np.shape(state)}."
+            )
+        if state is not None and not keys:
+            raise ValueError("This checkpoint reads frames only (no state_keys); drop the state= argument.")
         indices = self.checkpoint.sampling.sample_indices(length)
-        emb = torch.cat([self.vision_encoder.encode_frames(v[indices]) for v in videos], dim=-1)
-        return self.annotate_embeddings(emb, indices, length, task=task)
+        parts = [self.vision_encoder.encode_frames(v[indices]) for v in videos]
+        if keys:
+            parts.append(torch.as_tensor(np.asarray(state, dtype=np.float32)[indices]))
+        return self.annotate_embeddings(torch.cat(parts, dim=-1), indices, length, task=task)
 
     # ---- datasets ----------------------------------------------------------------------------------
     def check_episodes(
@@ -281,8 +302,8 @@ class KisaAnnotator:
         task_separator: str = DEFAULT_SEPARATOR,
     ) -> dict[int, str]:
         """Every check that needs no decoding, for ``episodes`` of ``dataset``: the camera(s), episode
-        lengths and, with ``align_to_task``, each task string's chain of skills. Returns the task
-        strings (empty without ``align_to_task``)."""
+        lengths, the checkpoint's state keys and, with ``align_to_task``, each task string's chain of
+        skills. Returns the task strings (empty without ``align_to_task``)."""
         check_camera(dataset, camera_key)
         self._check_camera_count(camera_key)
         for e in episodes:  # checked up front: nothing is decoded for a dataset that will fail
@@ -295,6 +316,15 @@ class KisaAnnotator:
                 raise EpisodeTooShortError(
                     f"Episode {e} of {dataset.repo_id} has 1 frame; KISA needs at least 2. Drop it first "
                     "(lerobot.datasets.dataset_tools.delete_episodes)."
+                )
+        if self.checkpoint.state_keys:  # a dataset without the checkpoint's state keys fails here
+            from kisa_lerobot.data.state import check_state_keys
+
+            dims = check_state_keys(dataset, self.checkpoint.state_keys, "the checkpoint's state_keys")
+            if sum(dims) != self.checkpoint.temporal.state_dim:
+                raise CheckpointMismatchError(
+                    f"{dataset.repo_id}'s {self.checkpoint.state_keys} have {sum(dims)} features; the checkpoint "
+                    f"was trained on {self.checkpoint.temporal.state_dim}."
                 )
         tasks = {e: episode_task(dataset, e) for e in episodes} if align_to_task else {}
         if align_to_task:  # every task checked before any decoding
@@ -324,6 +354,11 @@ class KisaAnnotator:
         total = int(dataset.meta.total_episodes)
         wanted = list(range(total)) if episodes is None else [int(e) for e in episodes]
         tasks = self.check_episodes(dataset, camera_key, wanted, align_to_task, task_separator)
+        states = {}
+        if self.checkpoint.state_keys:
+            from kisa_lerobot.data.state import episode_states
+
+            states = episode_states(dataset, self.checkpoint.state_keys, wanted)
         times = times if times is not None else PhaseTimes()
         encoder = TimedVisionEncoder(self.vision_encoder, times)
         cache = EmbeddingCache(cache_dir) if cache_dir else None
@@ -341,6 +376,8 @@ class KisaAnnotator:
             times.add("decode", time.perf_counter() - t0 - (times["encoder"] - enc_before))
             t1 = time.perf_counter()
             length = int(dataset.meta.episodes[int(ep_idx)]["length"])
+            if states:
+                emb = torch.cat([emb, torch.from_numpy(states[int(ep_idx)][indices])], dim=-1)
             result = self.annotate_embeddings(
                 emb,
                 indices,
@@ -459,6 +496,7 @@ class KisaAnnotator:
                 "vision_encoder": self.checkpoint.vision.id,
                 "text_encoder": self.checkpoint.text.id,
                 "camera_key": camera_key or self.checkpoint.camera_key,
+                "state_keys": self.checkpoint.state_keys,
                 "sampling": {
                     "stride": self.checkpoint.sampling.stride,
                     "num_frames": self.checkpoint.sampling.num_frames,

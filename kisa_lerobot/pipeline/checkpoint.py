@@ -4,7 +4,7 @@ A checkpoint folder holds
 
 - ``config.json``: everything needed to rebuild and to refuse misuse — the vision / text encoders
   (registry name, the encoder's identity string ``id`` which includes its weights and input size,
-  feature size), the camera, the frame sampling, the skill library and its sha256, the temporal
+  feature size), the camera, the robot-state keys of the second input stream (if any), the frame sampling, the skill library and its sha256, the temporal
   module's sizes, the loss config it was trained with, the peak-picking parameters chosen on
   validation data, the chain-alignment prior (per-skill segment lengths of the training episodes)
   and parameters chosen on validation data, the training step and hyper-parameters;
@@ -34,6 +34,7 @@ from safetensors.torch import load_file, save_file
 
 from kisa_lerobot.cli import UserError
 from kisa_lerobot.data.skill_library import SkillLibrary
+from kisa_lerobot.data.state import split_state_keys
 from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.encoders.sampling import FrameSampling
 from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior
@@ -110,6 +111,12 @@ class KisaCheckpoint:
     optimizer_state: dict | None = None
     rng_state: dict[str, torch.Tensor] | None = None
     sha256: str | None = None  # of model.safetensors, set by save / load
+    # float features of the dataset fed beside the frames (e.g. "observation.state"), joined with '+';
+    # None = vision only. Their normalisation statistics are buffers of the module (model.safetensors).
+    state_keys: str | None = None
+    # {"mean": [...], "std": [...]} of the state features on the training dataset (also buffers of the
+    # module; kept here so the config says how the state was scaled)
+    state_stats: dict[str, list[float]] | None = None
 
     def config_dict(self) -> dict[str, Any]:
         return {
@@ -118,6 +125,8 @@ class KisaCheckpoint:
             "vision_encoder": self.vision.to_dict(),
             "text_encoder": self.text.to_dict(),
             "camera_key": self.camera_key,
+            "state_keys": self.state_keys,
+            "state_stats": self.state_stats,
             "sampling": {"stride": self.sampling.stride, "num_frames": self.sampling.num_frames},
             "skill_library": self.library.to_dict(),
             "skill_library_sha256": self.library.sha256(),
@@ -139,6 +148,11 @@ class KisaCheckpoint:
     def input_dim(self) -> int:
         """Width of a frame's features: the vision encoder's, once per camera."""
         return int(self.vision.dim) * len(self.cameras)
+
+    @property
+    def state_key_list(self) -> list[str]:
+        """The robot-state features of the second stream, in order (empty: vision only)."""
+        return split_state_keys(self.state_keys)
 
     def chain_aligner(self) -> tuple[DurationPrior, ChainAlignConfig]:
         """The duration prior and alignment parameters for aligning to a task's chain of skills."""
@@ -333,6 +347,12 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
             f"but the encoders are {vision.dim}-d ({vision.id}, x {n_cams} camera(s)) and {text.dim}-d "
             f"({text.id})."
         )
+    state_keys = doc.get("state_keys")  # absent in checkpoints written before the state stream
+    if bool(state_keys) != bool(temporal.state_dim):
+        raise CheckpointMismatchError(
+            f"{cfg_path}: state_keys={state_keys!r} but the temporal module takes {temporal.state_dim} state "
+            "features; the config was edited."
+        )
     text_emb = load_file(str(directory / TEXT_FILE))["text_embeddings"]
     if tuple(text_emb.shape) != (len(library), text.dim):
         raise CheckpointError(
@@ -356,6 +376,8 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
         peak_selection=dict(doc.get("peak_selection", {})),
         chain_alignment=dict(doc.get("chain_alignment", {})),
         sha256=sha,
+        state_keys=state_keys or None,
+        state_stats=doc.get("state_stats"),
     )
     if with_optimizer:
         opt_path, meta_path = directory / OPTIMIZER_FILE, directory / OPTIMIZER_JSON

@@ -12,7 +12,7 @@ is kept for the metrics.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -33,6 +33,7 @@ class LabelledEpisode:
     embeddings: float32 [T', Dv]
     truth:      the native ground-truth annotation (length = native frames)
     segments:   (start, end, skill) on the sampled timeline, contiguous from 0 to T'-1
+    states:     float32 [T', Ds] robot state at the sampled frames (``state_keys``), None = vision only
     """
 
     episode_index: int
@@ -40,6 +41,12 @@ class LabelledEpisode:
     embeddings: torch.Tensor
     truth: EpisodeAnnotation
     segments: list[tuple[int, int, int]]
+    states: torch.Tensor | None = None
+
+    @property
+    def inputs(self) -> torch.Tensor:
+        """What KISA's temporal module reads per frame: the frame embeddings, then the state stream."""
+        return self.embeddings if self.states is None else torch.cat([self.embeddings, self.states], dim=-1)
 
     @property
     def length(self) -> int:
@@ -48,6 +55,11 @@ class LabelledEpisode:
     @property
     def sampled_skills(self) -> np.ndarray:
         return np.asarray(self.truth.skill_index)[self.indices]
+
+
+def vision_only(episodes: list[LabelledEpisode]) -> list[LabelledEpisode]:
+    """The same episodes without their state stream (for the baselines, which read frame features)."""
+    return [replace(e, states=None) for e in episodes]
 
 
 def sampled_segments(truth: EpisodeAnnotation, indices: np.ndarray) -> list[tuple[int, int, int]]:
@@ -79,17 +91,21 @@ def load_labelled_episodes(
     cache=None,
     episodes: list[int] | None = None,
     progress: bool = True,
+    state_keys: str | None = None,
 ) -> list[LabelledEpisode]:
-    """Embed (or read from ``cache``) the given episodes and pair them with their ground truth.
+    """Embed (or read from ``cache``) the given episodes and pair them with their ground truth;
+    with ``state_keys`` also read those float features at the sampled frames (``states``).
 
     Episodes with frames of unknown skill or fewer than 2 sampled frames cannot be trained on; they
     are skipped with a warning (the count is logged).
     """
+    from kisa_lerobot.data.state import episode_states
     from kisa_lerobot.encoders.embed import embed_dataset_episodes
     from kisa_lerobot.pipeline.streaming import check_camera
 
     check_camera(dataset, camera_key)
     wanted = sorted(annotations) if episodes is None else [int(e) for e in episodes]
+    states = episode_states(dataset, state_keys, wanted) if state_keys else {}  # before any decoding
     out, skipped = [], []
     stream = embed_dataset_episodes(
         dataset, vision_encoder, camera_key, sampling, cache, episodes=wanted, progress=progress
@@ -100,9 +116,10 @@ def load_labelled_episodes(
         if np.any(np.asarray(truth.skill_index) == UNKNOWN_SKILL) or len(indices) < 2:
             skipped.append(int(ep_idx))
             continue
+        state = torch.from_numpy(states[int(ep_idx)][indices]) if state_keys else None
         out.append(
             LabelledEpisode(
-                int(ep_idx), np.asarray(indices), emb.float(), truth, sampled_segments(truth, indices)
+                int(ep_idx), np.asarray(indices), emb.float(), truth, sampled_segments(truth, indices), state
             )
         )
     if skipped:

@@ -159,7 +159,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     """Train / run every method, score them on the test split, write tables and plots."""
     from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
     from kisa_lerobot.encoders.cache import EmbeddingCache
-    from kisa_lerobot.pipeline.episodes import load_labelled_episodes
+    from kisa_lerobot.pipeline.episodes import load_labelled_episodes, vision_only
 
     for a in cfg.ablations:
         _ablation_config(cfg.train, a)  # unknown names fail before any work
@@ -190,7 +190,15 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     sampling = FrameSampling(stride=tcfg.stride, num_frames=tcfg.num_frames)
     cache = EmbeddingCache(tcfg.cache_dir) if tcfg.cache_dir else None
     test = load_labelled_episodes(
-        test_ds, test_truth, vision_encoder, tcfg.camera_key, sampling, cache, None, tcfg.loop.progress
+        test_ds,
+        test_truth,
+        vision_encoder,
+        tcfg.camera_key,
+        sampling,
+        cache,
+        None,
+        tcfg.loop.progress,
+        tcfg.state_keys,
     )
     if not test:
         raise NoAnnotationsError(f"No usable labelled episode in the test split {cfg.test_root}.")
@@ -210,7 +218,12 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         seeds = cfg.seeds if variant == "kisa" else ablation_seeds
         for seed in tqdm(seeds, desc=f"{variant} seeds", disable=not tcfg.loop.progress):
             template = make_template(
-                vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}
+                vcfg,
+                vision_encoder,
+                text_encoder,
+                data.library,
+                {**data.info, "variant": variant},
+                data.state_stats,
             )
             trained = train_kisa(
                 data.train,
@@ -238,8 +251,10 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
             if variant == "kisa" and plot_payload is None:
                 plot_payload = (sims, preds, trained.checkpoint.peak)
 
-    # FT-: per-frame MLP, vanilla frame-level contrastive alignment, peaks chosen on validation
+    # FT-: per-frame MLP, vanilla frame-level contrastive alignment, peaks chosen on validation; it
+    # reads the frame features only (the paper's FT-R3M / VIP / LIV), like UVD and KTS
     ft = results["ft"] = MethodResult("FT- (frame-level fine-tune)", "table1")
+    ft_val, ft_test = vision_only(data.val), vision_only(test)
     for seed in tqdm(cfg.seeds, desc="FT- seeds", disable=not tcfg.loop.progress):
         aligner = FrameAligner(
             int(data.train[0].embeddings.shape[1]), int(text_encoder.dim), replace(cfg.ft, seed=int(seed))
@@ -251,9 +266,9 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
             progress=tcfg.loop.progress,
         )
         peak, _ = select_peak_config(
-            similarity_curves(aligner.model, data.val, text), data.val, tcfg.peak_search, tcfg.peak
+            similarity_curves(aligner.model, ft_val, text), ft_val, tcfg.peak_search, tcfg.peak
         )
-        sims = similarity_curves(aligner.model, test, text)
+        sims = similarity_curves(aligner.model, ft_test, text)
         preds = [
             to_native(segment_from_similarity(s, peak), e.indices, e.length)
             for s, e in zip(sims, test, strict=True)
@@ -317,6 +332,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         "ablation_seeds": ablation_seeds,
         "ablations": list(cfg.ablations),
         "camera_key": tcfg.camera_key,
+        "state_keys": tcfg.state_keys,
         "vision_encoder": vision_encoder.name,
         "text_encoder": text_encoder.name,
         "sampling": sampling.id,
@@ -401,7 +417,9 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
         f"Test split `{meta['test_root']}`: {meta['test_episodes']} episodes; trained on {meta['train_episodes']} "
         f"episodes, peaks chosen on {meta['val_episodes']} validation episodes; seeds {meta['seeds']} "
         + (f"(ablations on seeds {meta['ablation_seeds']}); " if meta["ablations"] else "(no ablations); ")
-        + f"{meta['steps']} steps; camera(s) `{meta['camera_key']}`; encoders `{meta['vision_encoder']}` / "
+        + f"{meta['steps']} steps; camera(s) `{meta['camera_key']}`"
+        + (f" + robot state `{meta['state_keys']}` (KISA only)" if meta.get("state_keys") else "")
+        + f"; encoders `{meta['vision_encoder']}` / "
         f"`{meta['text_encoder']}`; sampling `{meta['sampling']}`.",
         "Figures: mean over test episodes per run, then mean ± std over runs (seeds). @100 = the paper's "
         "protocol (videos resampled to 100 frames, ±2 frames, one-to-one matching); native = native frames "

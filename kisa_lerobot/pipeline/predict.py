@@ -57,12 +57,12 @@ def prediction_metrics(
 @torch.no_grad()
 def similarity_curves(module, episodes, text_embeddings: torch.Tensor, device="cpu") -> list[np.ndarray]:
     """Per episode, cosine similarity [T', S] of the module's outputs to every skill text
-    (one causal forward pass per episode)."""
+    (one causal forward pass per episode over ``ep.inputs``: frame features, then any state stream)."""
     module.eval()
     text = F.normalize(text_embeddings.float().to(device), dim=-1)
     out = []
     for ep in episodes:
-        v = module(ep.embeddings.float()[None].to(device))[0]
+        v = module(ep.inputs.float()[None].to(device))[0]
         out.append((F.normalize(v, dim=-1) @ text.T).double().cpu().numpy())
     return out
 

@@ -79,6 +79,15 @@ class LoopConfig:
     save_every: int = 500
     grad_clip: float = 1.0
     progress: bool = True
+    # early stopping: stop once the validation score (mean of strict F1@100 and top-1 at the default
+    # peaks, measured every val_every steps) has not improved for this many evaluations, and keep the
+    # best evaluated weights; 0 = train all ``steps``
+    patience: int = 0
+
+
+def validation_score(entry: dict[str, float]) -> float:
+    """The early-stopping score of a validation entry: mean of strict F1@100 and top-1."""
+    return 0.5 * (entry["val_strict_f1_100"] + entry["val_top1"])
 
 
 @dataclass
@@ -92,7 +101,7 @@ class TrainResult:
 def _batch(episodes: list[LabelledEpisode], picks: list[int], device) -> EpisodeBatch:
     eps = [episodes[i] for i in picks]
     return EpisodeBatch.from_episodes(
-        [e.embeddings for e in eps], [e.segments for e in eps], [e.episode_index for e in eps]
+        [e.inputs for e in eps], [e.segments for e in eps], [e.episode_index for e in eps]
     ).to(device)
 
 
@@ -155,7 +164,12 @@ def train_kisa(
         )
     device = torch.device(device)
     torch.manual_seed(loop.seed)
-    module = TemporalModule(template.temporal).to(device)
+    module = TemporalModule(template.temporal)
+    if template.temporal.state_dim:
+        module.set_state_stats(
+            torch.tensor(template.state_stats["mean"]), torch.tensor(template.state_stats["std"])
+        )
+    module = module.to(device)
     opt = torch.optim.AdamW(module.parameters(), lr=loop.lr, weight_decay=loop.weight_decay)
     gen = torch.Generator().manual_seed(loop.seed)
     step = 0
@@ -205,7 +219,13 @@ def train_kisa(
     module.train()
     bar = tqdm(total=loop.steps, initial=step, desc="kisa-train", unit="step", disable=not loop.progress)
     last_loss = math.nan
+    scored = [e for e in history if "val_strict_f1_100" in e]  # a resumed run's earlier evaluations
+    best = max(scored, key=validation_score) if scored else None
+    best_weights = None  # of the best evaluation, when early stopping
     while step < loop.steps:
+        if loop.patience and best is not None and (step - best["step"]) >= loop.patience * loop.val_every:
+            log.info("Early stop at step %d: no better validation score since step %d", step, best["step"])
+            break
         for group in opt.param_groups:
             group["lr"] = loop.lr * lr_factor(loop.lr_schedule, step, loop.steps)
         picks = torch.randperm(len(train_eps), generator=gen)[: loop.batch_size].tolist()
@@ -229,6 +249,10 @@ def train_kisa(
             )
             module.train()
             history.append(entry)
+            if best is None or validation_score(entry) > validation_score(best):
+                best = entry
+                if loop.patience:
+                    best_weights = {k: v.detach().clone() for k, v in module.state_dict().items()}
             bar.set_postfix(
                 loss=f"{last_loss:.3f}",
                 val_loss=f"{entry['val_loss']:.3f}",
@@ -237,6 +261,9 @@ def train_kisa(
         if out_dir is not None and step % loop.save_every == 0 and step < loop.steps:
             save_checkpoint(out_dir, snapshot(step, final=False), module, opt, gen)
     bar.close()
+    if loop.patience and best_weights is not None:  # the weights of the best evaluation are kept
+        module.load_state_dict(best_weights)
+        train_info["early_stopping"] = {"best_step": best["step"], "stopped_at": step}
     final = snapshot(step, final=True)
     if out_dir is not None:
         save_checkpoint(out_dir, final, module, opt, gen)
@@ -294,6 +321,10 @@ class TrainConfig:
     dropout: float = 0.1
     temporal: bool = True  # False = the "w/o temporal module" ablation (per-frame MLP)
     motion: bool = False  # also feed x_i - x_{i-1} to the temporal module
+    # the robot's own state as a second stream: float features of the dataset joined with '+'
+    # (e.g. observation.state), normalised with the training dataset's stats; kisa-annotate reads the
+    # same keys. Never observation.environment_state on Playtable (the task oracle reads it).
+    state_keys: str | None = None
     loss: LossConfig = field(default_factory=LossConfig)
     peak: PeakConfig = field(default_factory=PeakConfig)
     peak_search: PeakSearchConfig = field(default_factory=PeakSearchConfig)
@@ -304,8 +335,15 @@ class TrainConfig:
 
 
 def make_template(
-    cfg: TrainConfig, vision_encoder, text_encoder, library, extra: dict | None = None
+    cfg: TrainConfig,
+    vision_encoder,
+    text_encoder,
+    library,
+    extra: dict | None = None,
+    state_stats: dict[str, list[float]] | None = None,
 ) -> KisaCheckpoint:
+    """The checkpoint a training run fills in; ``state_stats`` ({"mean", "std"} of the training
+    dataset's state features) is required with ``cfg.state_keys``."""
     from kisa_lerobot.encoders.embed import split_camera_key
     from kisa_lerobot.encoders.sampling import FrameSampling
 
@@ -318,7 +356,12 @@ def make_template(
         dropout=cfg.dropout,
         temporal=cfg.temporal,
         motion=cfg.motion,
+        state_dim=len(state_stats["mean"]) if cfg.state_keys else 0,
     )
+    if cfg.state_keys and not state_stats:
+        raise ValueError(
+            "state_keys are set but no state statistics were given (prepare_training_data has them)."
+        )
     return KisaCheckpoint(
         vision=EncoderSpec.of_vision(cfg.vision_encoder, vision_encoder, cfg.vision_weights),
         text=EncoderSpec.of_text(cfg.text_encoder, text_encoder, cfg.text_weights),
@@ -331,6 +374,8 @@ def make_template(
         state_dict={},
         text_embeddings=torch.zeros(0),
         train=dict(extra or {}),
+        state_keys=cfg.state_keys or None,
+        state_stats=state_stats if cfg.state_keys else None,
     )
 
 
@@ -341,6 +386,7 @@ class PreparedData:
     library: Any
     text_embeddings: torch.Tensor
     info: dict
+    state_stats: dict[str, list[float]] | None = None  # {"mean", "std"} of the training dataset's state
 
 
 def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> PreparedData:
@@ -365,11 +411,34 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
     else:
         val_ds, val_truth = ds, truth
         train_ids, val_ids = split_episodes(sorted(truth), cfg.val_fraction, cfg.loop.seed)
+    state_stats = None
+    if cfg.state_keys:  # both splits checked before anything is embedded
+        from kisa_lerobot.data.state import check_state_keys, state_statistics
+
+        check_state_keys(val_ds, cfg.state_keys)
+        mean, std = state_statistics(ds, cfg.state_keys)
+        state_stats = {"mean": mean.tolist(), "std": std.tolist()}
     train = load_labelled_episodes(
-        ds, truth, vision_encoder, cfg.camera_key, sampling, cache, train_ids, cfg.loop.progress
+        ds,
+        truth,
+        vision_encoder,
+        cfg.camera_key,
+        sampling,
+        cache,
+        train_ids,
+        cfg.loop.progress,
+        cfg.state_keys,
     )
     val = load_labelled_episodes(
-        val_ds, val_truth, vision_encoder, cfg.camera_key, sampling, cache, val_ids, cfg.loop.progress
+        val_ds,
+        val_truth,
+        vision_encoder,
+        cfg.camera_key,
+        sampling,
+        cache,
+        val_ids,
+        cfg.loop.progress,
+        cfg.state_keys,
     )
     text = text_encoder.encode_texts(list(library.texts))
     info = {
@@ -380,7 +449,7 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
         else f"fraction {cfg.val_fraction} of dataset",
         "val_episode_indices": [e.episode_index for e in val],
     }
-    return PreparedData(train, val, library, text, info)
+    return PreparedData(train, val, library, text, info, state_stats)
 
 
 def build_encoders(cfg, device: torch.device):
@@ -416,7 +485,7 @@ def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> Tr
         v, t = build_encoders(cfg, device)
         vision_encoder, text_encoder = vision_encoder or v, text_encoder or t
     data = prepare_training_data(cfg, vision_encoder, text_encoder)
-    template = make_template(cfg, vision_encoder, text_encoder, data.library, data.info)
+    template = make_template(cfg, vision_encoder, text_encoder, data.library, data.info, data.state_stats)
     return train_kisa(
         data.train,
         data.val,

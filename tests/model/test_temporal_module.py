@@ -6,22 +6,35 @@ import torch
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 
 
-def _module(temporal: bool = True, seed: int = 0, motion: bool = False) -> TemporalModule:
+def _module(temporal: bool = True, seed: int = 0, motion: bool = False, state_dim: int = 0) -> TemporalModule:
     torch.manual_seed(seed)
     cfg = TemporalConfig(
-        input_dim=24, text_dim=16, num_layers=2, num_heads=4, width=32, temporal=temporal, motion=motion
+        input_dim=24,
+        text_dim=16,
+        num_layers=2,
+        num_heads=4,
+        width=32,
+        temporal=temporal,
+        motion=motion,
+        state_dim=state_dim,
     )
-    return TemporalModule(cfg).eval()
+    m = TemporalModule(cfg)
+    if state_dim:  # a robot-state stream with its own scale
+        m.set_state_stats(torch.linspace(-1, 1, state_dim), torch.linspace(0.5, 2, state_dim))
+    return m.eval()
 
 
-@pytest.mark.parametrize("motion", [False, True])
-def test_future_frames_do_not_change_earlier_outputs_bitwise(motion):
-    m = _module(motion=motion)
+STREAMS = [(False, 0), (True, 0), (False, 5), (True, 5)]  # (motion, state features)
+
+
+@pytest.mark.parametrize("motion, state_dim", STREAMS)
+def test_future_frames_do_not_change_earlier_outputs_bitwise(motion, state_dim):
+    m = _module(motion=motion, state_dim=state_dim)
     g = torch.Generator().manual_seed(1)
-    x = torch.randn(3, 40, 24, generator=g)
+    x = torch.randn(3, 40, 24 + state_dim, generator=g)
     cut = 17
     y = x.clone()
-    y[:, cut + 1 :] = torch.randn(3, 40 - cut - 1, 24, generator=g) * 5
+    y[:, cut + 1 :] = torch.randn(3, 40 - cut - 1, 24 + state_dim, generator=g) * 5
     with torch.no_grad():
         vx, vy = m(x), m(y)
     assert torch.equal(vx[:, : cut + 1], vy[:, : cut + 1])
@@ -89,13 +102,14 @@ def test_bad_inputs_raise_clear_errors():
     assert (paper.num_layers, paper.num_heads, paper.width) == (6, 8, 1024)
 
 
-@pytest.mark.parametrize("motion", [False, True])
-def test_extend_equals_forward_on_the_spliced_sequence(motion):
-    """With ``motion`` the first appended frame's change is taken from the prefix's last frame."""
-    m = _module(motion=motion)
+@pytest.mark.parametrize("motion, state_dim", STREAMS)
+def test_extend_equals_forward_on_the_spliced_sequence(motion, state_dim):
+    """With ``motion`` the first appended frame's change is taken from the prefix's last frame (the
+    state stream's too)."""
+    m = _module(motion=motion, state_dim=state_dim)
     g = torch.Generator().manual_seed(6)
-    x = torch.randn(3, 20, 24, generator=g)
-    new = torch.randn(3, 4, 24, generator=g)
+    x = torch.randn(3, 20, 24 + state_dim, generator=g)
+    new = torch.randn(3, 4, 24 + state_dim, generator=g)
     rows, prefix = torch.tensor([2, 0, 2]), torch.tensor([7, 0, 20])
     with torch.no_grad():
         _, cache = m.forward_with_cache(x)
@@ -103,3 +117,21 @@ def test_extend_equals_forward_on_the_spliced_sequence(motion):
         for j in range(3):
             spliced = torch.cat([x[rows[j], : prefix[j]], new[j]])[None]
             torch.testing.assert_close(ext[j], m(spliced)[0, prefix[j] :], rtol=1e-4, atol=1e-5)
+
+
+def test_the_state_stream_changes_the_output_and_is_normalised():
+    m = _module(state_dim=5)
+    g = torch.Generator().manual_seed(7)
+    x = torch.randn(1, 12, 29, generator=g)
+    y = x.clone()
+    y[..., 24:] += 3.0
+    with torch.no_grad():
+        assert (m(x) - m(y)).abs().max() > 1e-3  # the state reaches the output
+        m.set_state_stats(torch.zeros(5) + 3.0, torch.ones(5))
+        z = x.clone()
+        z[..., 24:] += 3.0  # shifted by exactly the new mean: the same normalised input as before
+        shifted = m(z)
+        m.set_state_stats(torch.zeros(5), torch.ones(5))
+        torch.testing.assert_close(shifted, m(x), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match=r"\[B, T, 24 \+ 5 state features\]"):
+        m(torch.zeros(1, 3, 24))

@@ -1,0 +1,406 @@
+"""Learning curve: KISA, FT- and the supervised causal probe against the number of labelled demos.
+
+What caps library-wide annotation (no instruction): the frozen features, or the data and training
+budget? Each method is trained on the first N labelled demos (N in ``--sizes``), each until its
+validation score (mean of strict F1@100 and top-1) stops improving (``patience`` evaluations; the
+best step is reported), and scored on ONE fixed test split from a disjoint seed stream, plus its
+long chains (>= ``long_chain_min_tasks`` tasks). The probe (KISA's temporal module + a linear head,
+cross-entropy on the true skill) is the ceiling of the features: if it stays far below the targets
+at the largest N, more data will not reach them with these features.
+
+The demos of ``--train_roots`` are taken in order (root by root, episode by episode): with
+``kisa-playtable-demos`` every root is its own seed stream and episode i of a stream is always the
+same demo, so the size-N set is exactly the first N demos, a subset of every larger set.
+
+    .venv/bin/python benchmarks/learning_curve.py \\
+        --train_roots='[/work/data/h18/chunk_00/train,/work/data/h18/chunk_01/train]' \\
+        --val_root=/work/data/h18/val/test --test_root=/work/data/h18/test/test \\
+        --sizes='[25,50,100,200]' --output_dir=benchmarks/learning_curve \\
+        --train.cache_dir=/work/data/h18/cache
+
+With ``--train.state_keys=observation.state`` KISA and the probe also read the robot's state (FT- stays
+vision only); those runs are written as ``<method>+state`` beside the vision-only ones, so one output
+folder holds both curves.
+
+Resumable: each (method, size, seed) writes ``runs/<method>[+state]_n<N>_s<seed>.json`` when done and
+is skipped on a rerun; ``learning_curve.csv`` and ``learning_curve.png`` are rewritten from all runs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import resource
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
+from kisa_lerobot.baselines.probe import ProbeConfig, SkillProbe
+from kisa_lerobot.metrics import aggregate, mirror_partners
+from kisa_lerobot.model.losses import LossConfig
+from kisa_lerobot.pipeline.predict import (
+    prediction_metrics,
+    segment_from_similarity,
+    select_peak_config,
+    similarity_curves,
+    to_native,
+)
+from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
+
+METHODS = ("kisa", "ft", "probe")
+LABELS = {"kisa": "KISA", "ft": "FT-", "probe": "supervised causal probe (ceiling of the features)"}
+STATE_SUFFIX = "+state"  # runs whose KISA / probe also read the robot state (--train.state_keys)
+REPORTED = ("strict_f1_100", "f1_100", "strict_mae_100", "mae_100", "number_error", "top1", "mirror_error")
+
+
+def _default_train() -> TrainConfig:
+    """The best measured library-wide KISA settings (docs/results.md, issue 4), trained to convergence."""
+    return TrainConfig(
+        camera_key="observation.images.static+observation.images.gripper",
+        width=128,
+        motion=True,
+        loss=LossConfig(alpha=1.0, use_history_negatives=False, use_reversal_negatives=False),
+        loop=LoopConfig(steps=4000, batch_size=16, lr=1e-3, val_every=100, patience=5, save_every=10**9),
+        cache_dir="outputs/kisa/embedding_cache",
+    )
+
+
+@dataclass
+class CurveConfig:
+    train_roots: list[str] = field(default_factory=list)
+    val_root: str = ""
+    test_root: str = ""
+    sizes: list[int] = field(default_factory=lambda: [100, 300, 1000, 2000])
+    methods: list[str] = field(default_factory=lambda: list(METHODS))
+    seeds: list[int] = field(default_factory=lambda: [0])
+    output_dir: str = "benchmarks/learning_curve"
+    long_chain_min_tasks: int = 8
+    train: TrainConfig = field(default_factory=_default_train)
+    ft: FTConfig = field(default_factory=lambda: FTConfig(width=128, lr=1e-3, steps=4000))
+    ft_every: int = 200
+    ft_patience: int = 5
+    probe: ProbeConfig = field(default_factory=ProbeConfig)
+
+
+def _rows(preds, episodes, mirror_of, with_skills=True) -> list[dict]:
+    return [
+        prediction_metrics(p, e.truth, with_skills, mirror_of) for p, e in zip(preds, episodes, strict=True)
+    ]
+
+
+def _means(rows) -> dict[str, float]:
+    return {k: v["mean"] for k, v in aggregate(rows).items()}
+
+
+def _score(rows) -> float:
+    m = _means(rows)
+    return 0.5 * (m["strict_f1_100"] + m["top1"])
+
+
+def load_split(root: str, cfg: TrainConfig, vision, library, limit: int | None = None):
+    from kisa_lerobot.data import open_dataset, read_annotations
+    from kisa_lerobot.encoders.cache import EmbeddingCache
+    from kisa_lerobot.encoders.sampling import FrameSampling
+    from kisa_lerobot.pipeline.episodes import load_labelled_episodes
+
+    ds = open_dataset(None, root=root)
+    truth = read_annotations(ds, library)
+    ids = sorted(truth)[:limit] if limit is not None else sorted(truth)
+    sampling = FrameSampling(stride=cfg.stride, num_frames=cfg.num_frames)
+    cache = EmbeddingCache(cfg.cache_dir) if cfg.cache_dir else None
+    eps = load_labelled_episodes(
+        ds, truth, vision, cfg.camera_key, sampling, cache, ids, cfg.loop.progress, cfg.state_keys
+    )
+    tasks = {e["episode_index"]: len(e["tasks"]) for e in _playtable_meta(ds.root)}
+    return ds, eps, tasks
+
+
+def _playtable_meta(root) -> list[dict]:
+    path = Path(root) / "meta" / "playtable_episodes.json"
+    return json.loads(path.read_text()) if path.is_file() else []
+
+
+def run_method(
+    method, train, val, test, long_ids, text, library, cfg: CurveConfig, seed, state_stats, vision, tenc
+):
+    """Train one method on ``train`` with early stopping on ``val``; test-split figures."""
+    from kisa_lerobot.pipeline.episodes import vision_only
+    from kisa_lerobot.pipeline.training import make_template, train_kisa
+
+    mirror_of = mirror_partners(library.names)
+    default_peak = cfg.train.peak
+    info: dict = {}
+    if method == "kisa":
+        template = make_template(cfg.train, vision, tenc, library, {"learning_curve": True}, state_stats)
+        loop = replace(cfg.train.loop, seed=int(seed))
+        res = train_kisa(train, val, text, template, loop, peak_search=cfg.train.peak_search)
+        stop = res.checkpoint.train.get("early_stopping", {})
+        info = {"best_step": stop.get("best_step", res.step), "stopped_at": stop.get("stopped_at", res.step)}
+        sims = similarity_curves(res.module, test, text)
+        preds = [
+            to_native(segment_from_similarity(s, res.checkpoint.peak), e.indices, e.length)
+            for s, e in zip(sims, test, strict=True)
+        ]
+    elif method == "ft":
+        tr, va, te = vision_only(train), vision_only(val), vision_only(test)
+        aligner = FrameAligner(
+            int(tr[0].embeddings.shape[1]), int(text.shape[1]), replace(cfg.ft, seed=int(seed))
+        )
+
+        def evaluate() -> float:
+            sims = similarity_curves(aligner.model, va, text)
+            return _score(
+                _rows(
+                    [
+                        to_native(segment_from_similarity(s, default_peak), e.indices, e.length)
+                        for s, e in zip(sims, va, strict=True)
+                    ],
+                    va,
+                    mirror_of,
+                )
+            )
+
+        aligner.fit(
+            [e.embeddings for e in tr],
+            [torch.from_numpy(e.sampled_skills) for e in tr],
+            text,
+            progress=cfg.train.loop.progress,
+            evaluate=evaluate,
+            every=cfg.ft_every,
+            patience=cfg.ft_patience,
+        )
+        peak, _ = select_peak_config(
+            similarity_curves(aligner.model, va, text), va, cfg.train.peak_search, default_peak
+        )
+        info = {"best_step": aligner.best_step}
+        sims = similarity_curves(aligner.model, te, text)
+        preds = [
+            to_native(segment_from_similarity(s, peak), e.indices, e.length)
+            for s, e in zip(sims, te, strict=True)
+        ]
+    elif method == "probe":
+        state_dim = 0 if state_stats is None else len(state_stats["mean"])
+        dim = int(train[0].inputs.shape[1]) - state_dim
+        probe = SkillProbe(dim, len(library), replace(cfg.probe, seed=int(seed)), state_dim=state_dim)
+        if state_dim:
+            probe.model.set_state_stats(torch.tensor(state_stats["mean"]), torch.tensor(state_stats["std"]))
+
+        def score(preds, eps) -> float:
+            return _score(
+                _rows(
+                    [to_native(p, e.indices, e.length) for p, e in zip(preds, eps, strict=True)],
+                    eps,
+                    mirror_of,
+                )
+            )
+
+        probe.fit(
+            train,
+            evaluate=lambda: score([probe.predict(e, 2) for e in val], val),
+            progress=cfg.train.loop.progress,
+        )
+        info = {"best_step": probe.best_step, "min_run": probe.select_min_run(val, score)}
+        preds = [to_native(probe.predict(e), e.indices, e.length) for e in test]
+    else:
+        raise ValueError(f"Unknown method {method!r}; choose from {list(METHODS)}.")
+    rows = _rows(preds, test, mirror_of)
+    long_rows = [r for r, e in zip(rows, test, strict=True) if e.episode_index in long_ids]
+    return {"test": _means(rows), "test_long": _means(long_rows) if long_rows else {}, **info}
+
+
+def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
+    from kisa_lerobot.data import open_dataset, read_skill_library
+    from kisa_lerobot.data.state import state_statistics
+    from kisa_lerobot.pipeline.training import build_encoders, resolve_device
+
+    for m in cfg.methods:
+        if m not in METHODS:
+            raise ValueError(f"Unknown method {m!r}; choose from {list(METHODS)}.")
+    if not cfg.train_roots or not cfg.val_root or not cfg.test_root:
+        raise ValueError(
+            "Give --train_roots, --val_root and --test_root (labelled datasets, e.g. Playtable demos)."
+        )
+    out = Path(cfg.output_dir)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    if cfg.train.torch_threads:
+        torch.set_num_threads(cfg.train.torch_threads)
+    if vision is None or text_encoder is None:
+        vision, text_encoder = build_encoders(cfg.train, resolve_device("cpu"))
+    library = read_skill_library(open_dataset(None, root=cfg.train_roots[0]).root)
+    text = text_encoder.encode_texts(list(library.texts))
+    state_stats = None
+    if cfg.train.state_keys:
+        mean, std = state_statistics(open_dataset(None, root=cfg.train_roots[0]), cfg.train.state_keys)
+        state_stats = {"mean": mean.tolist(), "std": std.tolist()}
+
+    need = max(cfg.sizes)
+    train_all = []
+    for root in cfg.train_roots:
+        if len(train_all) >= need:
+            break
+        train_all += load_split(root, cfg.train, vision, library, need - len(train_all))[1]
+    _, val, _ = load_split(cfg.val_root, cfg.train, vision, library)
+    _, test, tasks = load_split(cfg.test_root, cfg.train, vision, library)
+    long_ids = {e for e, n in tasks.items() if n >= cfg.long_chain_min_tasks}
+
+    for n in sorted(cfg.sizes):
+        if n > len(train_all):
+            print(f"size {n}: only {len(train_all)} labelled training demos available; skipped", flush=True)
+            continue
+        for method in cfg.methods:
+            for seed in cfg.seeds:
+                name = method + (STATE_SUFFIX if cfg.train.state_keys and method != "ft" else "")
+                path = out / "runs" / f"{name}_n{n}_s{seed}.json"
+                if path.is_file():
+                    continue
+                c0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+                result = run_method(
+                    method,
+                    train_all[:n],
+                    val,
+                    test,
+                    long_ids,
+                    text,
+                    library,
+                    cfg,
+                    seed,
+                    state_stats,
+                    vision,
+                    text_encoder,
+                )
+                c1 = resource.getrusage(resource.RUSAGE_SELF)
+                result.update(
+                    method=name,
+                    size=n,
+                    seed=int(seed),
+                    val_episodes=len(val),
+                    test_episodes=len(test),
+                    long_test_episodes=len(long_ids),
+                    wall_s=time.perf_counter() - w0,
+                    cpu_s=(c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime),
+                    state_keys=cfg.train.state_keys,
+                )
+                tmp = path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(_finite(result), indent=1) + "\n")
+                tmp.replace(path)
+                t = result["test"]
+                print(
+                    f"{name} n={n} seed={seed}: strict F1@100 {t['strict_f1_100']:.3f}, F1@100 {t['f1_100']:.3f}, "
+                    f"top-1 {t['top1']:.3f}, best step {result['best_step']}, {result['wall_s']:.0f} s",
+                    flush=True,
+                )
+    write_outputs(out)
+    return out
+
+
+def _finite(x):
+    """``x`` with every non-finite float (a MAE without a matched pair) as None, for strict JSON."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_outputs(out: Path) -> tuple[Path, Path]:
+    """``learning_curve.csv`` (one row per method, size and seed, plus mean and std over seeds) and
+    ``learning_curve.png`` (strict F1@100 and top-1 against the number of demos) from ``runs/``."""
+    runs = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    csv_path, png_path = out / "learning_curve.csv", out / "learning_curve.png"
+    with open(csv_path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            [
+                "method",
+                "size",
+                "seed",
+                "best_step",
+                *REPORTED,
+                *[f"long_{k}" for k in REPORTED],
+                "wall_s",
+                "cpu_s",
+            ]
+        )
+        for r in sorted(runs, key=lambda r: (r["method"], r["size"], r["seed"])):
+            w.writerow(
+                [
+                    r["method"],
+                    r["size"],
+                    r["seed"],
+                    r["best_step"],
+                    *[_fmt(r["test"].get(k)) for k in REPORTED],
+                    *[_fmt(r["test_long"].get(k)) for k in REPORTED],
+                    f"{r['wall_s']:.0f}",
+                    f"{r['cpu_s']:.0f}",
+                ]
+            )
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
+    for ax, key, target, title in (
+        (axes[0], "strict_f1_100", 0.90, "strict F1 @100"),
+        (axes[1], "top1", 0.97, "top-1"),
+    ):
+        for method in sorted({r["method"] for r in runs}, key=_curve_order):
+            pts = {}
+            for r in runs:
+                if r["method"] == method and r["test"].get(key) is not None:
+                    pts.setdefault(r["size"], []).append(r["test"][key])
+            if not pts:
+                continue
+            xs = sorted(pts)
+            ys = np.array([np.mean(pts[x]) for x in xs])
+            es = np.array([np.std(pts[x]) for x in xs])
+            base = method.removesuffix(STATE_SUFFIX)
+            label = LABELS[base] + (" + robot state" if method != base else "")
+            ax.errorbar(
+                xs,
+                100 * ys,
+                yerr=100 * es,
+                marker="o",
+                capsize=3,
+                label=label,
+                ls="--" if method != base else "-",
+            )
+        ax.axhline(100 * target, color="gray", ls="--", lw=1, label=f"target {100 * target:.0f} %")
+        ax.set_xscale("log")
+        ax.set_xlabel("labelled training demos")
+        ax.set_ylabel(f"{title} on the test split (%)")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+        ax.set_title(title)
+    axes[1].legend(fontsize=8, loc="lower right")
+    fig.suptitle("Library-wide annotation (no instruction) vs number of labelled Playtable demos")
+    fig.tight_layout()
+    fig.savefig(png_path)
+    plt.close(fig)
+    return csv_path, png_path
+
+
+def _curve_order(method: str) -> tuple[int, bool]:
+    return METHODS.index(method.removesuffix(STATE_SUFFIX)), method.endswith(STATE_SUFFIX)
+
+
+def _fmt(v) -> str:
+    return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4f}"
+
+
+def main() -> None:
+    import draccus
+
+    cfg = draccus.parse(CurveConfig, args=sys.argv[1:])
+    print(asdict(cfg)["sizes"], flush=True)
+    print(f"wrote {run_curve(cfg)}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

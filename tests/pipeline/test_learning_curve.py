@@ -1,0 +1,78 @@
+"""benchmarks/learning_curve.py on tiny counts: every method trains with early stopping, the CSV and
+the PNG are written, a rerun resumes instead of retraining."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import matplotlib.image as mpimg
+from pipeline_helpers import small_train_config
+
+from kisa_lerobot.baselines.ft import FTConfig
+from kisa_lerobot.baselines.probe import ProbeConfig
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "learning_curve.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("learning_curve", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve their module by name
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_learning_curve_on_tiny_counts(labelled, vision, text, tmp_path):
+    from kisa_lerobot.data import make_synthetic_dataset, write_annotated_dataset
+
+    lc = _script()
+    src, truth, lib = make_synthetic_dataset(
+        tmp_path / "src", num_episodes=2, segment_lengths=None, use_videos=False, seed=11, image_size=(48, 48)
+    )
+    held_out = write_annotated_dataset(src, truth, lib, tmp_path / "held_out")
+    tcfg = small_train_config(labelled[3], tmp_path / "unused", tmp_path / "cache", steps=6)
+    tcfg = replace(tcfg, loop=replace(tcfg.loop, val_every=3, patience=1))
+    cfg = lc.CurveConfig(
+        train_roots=[str(labelled[3])],
+        val_root=str(held_out),
+        test_root=str(held_out),
+        sizes=[3, 50],
+        output_dir=str(tmp_path / "curve"),
+        train=tcfg,
+        ft=FTConfig(width=32, steps=6, lr=3e-3, batch_frames=64),
+        ft_every=3,
+        ft_patience=1,
+        probe=ProbeConfig(
+            width=32, num_layers=1, num_heads=2, steps=6, val_every=3, patience=1, batch_size=4
+        ),
+    )
+    out = lc.run_curve(cfg, vision, text)
+    with open(out / "learning_curve.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted((r["method"], r["size"]) for r in rows) == [
+        ("ft", "3"),
+        ("kisa", "3"),
+        ("probe", "3"),
+    ]  # 50 demos are not there: skipped, not faked
+    for r in rows:
+        assert 0.0 <= float(r["strict_f1_100"]) <= float(r["f1_100"]) <= 1.0
+        assert 0.0 <= float(r["top1"]) <= 1.0 and 1 <= int(r["best_step"]) <= 6
+    img = mpimg.imread(out / "learning_curve.png")
+    assert img.shape[0] > 300 and img.shape[1] > 800
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
+    assert len(stamps) == 3
+    lc.run_curve(cfg, vision, text)  # resumes: every run is already there
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")} == stamps
+    # with the robot state, beside the vision-only runs in the same folder
+    lc.run_curve(
+        replace(cfg, methods=["probe"], sizes=[3], train=replace(tcfg, state_keys="observation.state")),
+        vision,
+        text,
+    )
+    with open(out / "learning_curve.csv") as fh:
+        methods = [r["method"] for r in csv.DictReader(fh)]
+    assert methods.count("probe+state") == 1 and methods.count("probe") == 1
