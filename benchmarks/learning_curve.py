@@ -394,10 +394,24 @@ def _fmt(v) -> str:
     return "" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.4f}"
 
 
-def main() -> None:
+def parse_config(args: list[str]) -> CurveConfig:
+    """``CurveConfig`` from ``--group.field=value`` flags over the curve's own defaults. A flag of a
+    nested group (``--train.loop.steps``) would otherwise rebuild that group from its class's
+    defaults (draccus ignores a ``default_factory``), silently dropping the curve's KISA settings;
+    so the defaults go in as a config file and the flags override them."""
+    import tempfile
+
     import draccus
 
-    cfg = draccus.parse(CurveConfig, args=sys.argv[1:])
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "defaults.yaml"
+        with open(path, "w") as fh:
+            draccus.dump(CurveConfig(), fh)
+        return draccus.parse(CurveConfig, config_path=path, args=args)
+
+
+def main() -> None:
+    cfg = parse_config(sys.argv[1:])
     print(asdict(cfg)["sizes"], flush=True)
     print(f"wrote {run_curve(cfg)}", flush=True)
 

@@ -76,3 +76,13 @@ def test_learning_curve_on_tiny_counts(labelled, vision, text, tmp_path):
     with open(out / "learning_curve.csv") as fh:
         methods = [r["method"] for r in csv.DictReader(fh)]
     assert methods.count("probe+state") == 1 and methods.count("probe") == 1
+
+
+def test_a_nested_flag_keeps_the_curve_defaults():
+    """``--train.loop.steps`` must not rebuild ``train`` from TrainConfig's class defaults."""
+    lc = _script()
+    cfg = lc.parse_config(["--train.loop.steps=7", "--train.state_keys=observation.state", "--sizes=[5]"])
+    default = lc.CurveConfig()
+    assert cfg.train.loop.steps == 7 and cfg.train.state_keys == "observation.state" and cfg.sizes == [5]
+    assert replace(cfg.train, loop=default.train.loop, state_keys=None) == default.train
+    assert cfg.train.loop.patience == default.train.loop.patience > 0
