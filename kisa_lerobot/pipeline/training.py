@@ -42,6 +42,7 @@ from kisa_lerobot.pipeline.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from kisa_lerobot.pipeline.data_parallel import DataParallel, main_first
 from kisa_lerobot.pipeline.episodes import LabelledEpisode
 from kisa_lerobot.pipeline.predict import (
     ChainSearchConfig,
@@ -96,6 +97,7 @@ class TrainResult:
     checkpoint: KisaCheckpoint
     history: list[dict[str, Any]]
     step: int
+    main: bool = True  # False on the other processes of a data-parallel run (no checkpoint there)
 
 
 def _batch(episodes: list[LabelledEpisode], picks: list[int], device) -> EpisodeBatch:
@@ -145,10 +147,12 @@ def train_kisa(
     resume: bool = False,
     device: str | torch.device = "cpu",
     peak_search: PeakSearchConfig | None = None,
+    parallel: DataParallel | None = None,
 ) -> TrainResult:
     """Train a temporal module (sizes, loss, encoders, library from ``template``); save to
     ``output_dir`` every ``save_every`` steps and at the end (with the peak parameters chosen on
-    ``val_eps``). ``resume=True`` continues from the checkpoint in ``output_dir``."""
+    ``val_eps``). ``resume=True`` continues from the checkpoint in ``output_dir``. ``parallel``: the
+    process group of an ``accelerate launch`` run (see ``kisa_lerobot.pipeline.data_parallel``)."""
     if not train_eps:
         raise NoAnnotationsError("No training episodes: every episode was unlabelled or too short.")
     if loop.lr_schedule not in LR_SCHEDULES:
@@ -188,6 +192,14 @@ def train_kisa(
         step = prev.step
         history = list(prev.train.get("history", []))
         log.info("Resuming from step %d of %s", step, out_dir)
+    main = parallel is None or parallel.is_main
+    if parallel is not None:
+        if len(train_eps) < parallel.world_size:
+            raise ConfigError(
+                f"{len(train_eps)} training episode(s) for {parallel.world_size} processes; every process "
+                "needs at least one: launch fewer processes or give more episodes."
+            )
+        parallel.broadcast_parameters(module)
 
     text = text_embeddings.float()
     train_info = {
@@ -197,6 +209,8 @@ def train_kisa(
         "device": str(device),
         **template.train,
     }
+    if parallel is not None:
+        train_info["num_processes"] = parallel.world_size
 
     def snapshot(at_step: int, final: bool) -> KisaCheckpoint:
         ckpt = replace(template, step=at_step, train={**train_info, "history": history})
@@ -217,28 +231,51 @@ def train_kisa(
         return ckpt
 
     module.train()
-    bar = tqdm(total=loop.steps, initial=step, desc="kisa-train", unit="step", disable=not loop.progress)
+    bar = tqdm(
+        total=loop.steps, initial=step, desc="kisa-train", unit="step", disable=not (loop.progress and main)
+    )
     last_loss = math.nan
     scored = [e for e in history if "val_strict_f1_100" in e]  # a resumed run's earlier evaluations
     best = max(scored, key=validation_score) if scored else None
     best_weights = None  # of the best evaluation, when early stopping
     while step < loop.steps:
-        if loop.patience and best is not None and (step - best["step"]) >= loop.patience * loop.val_every:
-            log.info("Early stop at step %d: no better validation score since step %d", step, best["step"])
+        stop = (
+            bool(loop.patience)
+            and best is not None
+            and (step - best["step"]) >= loop.patience * loop.val_every
+        )
+        if parallel is not None and loop.patience:  # only the main process validates: it decides for all
+            stop = parallel.main_decides(stop)
+        if stop:
+            if main:
+                log.info(
+                    "Early stop at step %d: no better validation score since step %d", step, best["step"]
+                )
             break
         for group in opt.param_groups:
             group["lr"] = loop.lr * lr_factor(loop.lr_schedule, step, loop.steps)
-        picks = torch.randperm(len(train_eps), generator=gen)[: loop.batch_size].tolist()
-        out = kisa_loss(module, _batch(train_eps, picks, device), text.to(device), template.loss, gen)
+        if parallel is None:
+            picks = torch.randperm(len(train_eps), generator=gen)[: loop.batch_size].tolist()
+            loss_gen = gen
+        else:  # the same draw on every process, each takes its share; own negatives and dropout
+            batch = torch.randperm(len(train_eps), generator=gen)[: loop.batch_size * parallel.world_size]
+            picks = parallel.my_picks(batch.tolist())
+            loss_gen = torch.Generator().manual_seed(parallel.step_seed(loop.seed, step, stream=0))
+            torch.manual_seed(parallel.step_seed(loop.seed, step, stream=1))  # dropout
+        out = kisa_loss(module, _batch(train_eps, picks, device), text.to(device), template.loss, loss_gen)
         opt.zero_grad(set_to_none=True)
         out["loss"].backward()
+        if parallel is not None:
+            parallel.average_gradients(module)
         if loop.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(module.parameters(), loop.grad_clip)
         opt.step()
         step += 1
         last_loss = float(out["loss"].detach())
+        if parallel is not None:  # the mean over the processes' shares of the batch
+            last_loss = float(parallel.accelerator.reduce(out["loss"].detach().reshape(1), reduction="mean"))
         bar.update()
-        if step % loop.val_every == 0 or step == loop.steps:
+        if main and (step % loop.val_every == 0 or step == loop.steps):
             entry = {"step": step, "train_loss": last_loss}
             entry["val_loss"] = evaluate_loss(module, val_eps, text, template.loss, loop.batch_size, device)
             entry.update(
@@ -258,9 +295,13 @@ def train_kisa(
                 val_loss=f"{entry['val_loss']:.3f}",
                 val_strict_f1=f"{entry['val_strict_f1_100']:.2f}",
             )
-        if out_dir is not None and step % loop.save_every == 0 and step < loop.steps:
+        if main and out_dir is not None and step % loop.save_every == 0 and step < loop.steps:
             save_checkpoint(out_dir, snapshot(step, final=False), module, opt, gen)
     bar.close()
+    if not main:  # the main process selects the peaks and saves; wait until the checkpoint exists
+        parallel.barrier()
+        module.eval()
+        return TrainResult(module, replace(template, step=step), history, step, main=False)
     if loop.patience and best_weights is not None:  # the weights of the best evaluation are kept
         module.load_state_dict(best_weights)
         train_info["early_stopping"] = {"best_step": best["step"], "stopped_at": step}
@@ -270,6 +311,8 @@ def train_kisa(
         (out_dir / "history.json").write_text(json.dumps(history, indent=1) + "\n", encoding="utf-8")
     else:
         final.state_dict = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
+    if parallel is not None:
+        parallel.barrier()
     module.eval()
     return TrainResult(module, final, history, step)
 
@@ -471,7 +514,8 @@ def preflight(cfg: TrainConfig, *roots: str | None) -> None:
 
 
 def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> TrainResult:
-    """The whole ``kisa-train`` job; encoders can be passed in (tests, evaluation) to avoid reloading."""
+    """The whole ``kisa-train`` job; encoders can be passed in (tests, evaluation) to avoid reloading.
+    Under ``accelerate launch`` with several processes it trains data-parallel (``data_parallel``)."""
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     out_dir = Path(cfg.output_dir)
@@ -480,11 +524,15 @@ def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> Tr
             f"{out_dir} already exists; pass resume=true to continue that run or choose another output_dir."
         )
     preflight(cfg)
-    device = resolve_device(cfg.device)
+    parallel = DataParallel.from_environment(cfg.device)
+    device = resolve_device(cfg.device) if parallel is None else parallel.device
     if vision_encoder is None or text_encoder is None:
         v, t = build_encoders(cfg, device)
         vision_encoder, text_encoder = vision_encoder or v, text_encoder or t
-    data = prepare_training_data(cfg, vision_encoder, text_encoder)
+    if parallel is not None and not parallel.is_main:  # one progress bar, the main process's
+        cfg = replace(cfg, loop=replace(cfg.loop, progress=False))
+    with main_first(parallel):  # the main process fills the embedding cache, the others read it
+        data = prepare_training_data(cfg, vision_encoder, text_encoder)
     template = make_template(cfg, vision_encoder, text_encoder, data.library, data.info, data.state_stats)
     return train_kisa(
         data.train,
@@ -496,6 +544,7 @@ def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> Tr
         resume=cfg.resume,
         device=device,
         peak_search=cfg.peak_search,
+        parallel=parallel,
     )
 
 
