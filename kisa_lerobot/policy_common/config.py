@@ -1,8 +1,14 @@
 """What the LCBC and LISA configs share: the (state, action) history window and widths, Adam and its lr
 schedule, the normalisation.
 
-Both policies see the last ``context_length`` frames through LeRobot's ``delta_timestamps`` and
-train with Adam, so those fields and LeRobot's config hooks for them live here once.
+Both policies see the last ``context_length`` frames and train with Adam, so those fields and
+LeRobot's config hooks for them live here once.
+
+The window: ``window_loading="memory"`` (default) declares no ``delta_timestamps`` to LeRobot, so
+the dataset yields the current frame only, and the processor's ``HistoryWindowStep`` gathers the
+windows by frame index from the dataset's state / action columns loaded once into tensors
+(``kisa_lerobot.policy_common.windows``: the same windows and padding, at a small fraction of the
+cost). ``"delta_timestamps"`` is LeRobot's own per-sample window assembly.
 
 The schedule: ``constant`` (the paper) or ``cosine``, a decay over the whole run (``--steps``, which
 LeRobot hands the scheduler) to ``lr_final_ratio`` x the lr, after ``lr_warmup_steps`` of linear
@@ -23,6 +29,7 @@ from torch.optim.lr_scheduler import LambdaLR
 
 from kisa_lerobot.model.lr_schedule import LR_SCHEDULES, lr_factor
 from kisa_lerobot.policy_common.features import action_dim, state_keys
+from kisa_lerobot.policy_common.windows import WINDOW_LOADINGS
 
 
 @LRSchedulerConfig.register_subclass("cosine_over_run")
@@ -55,6 +62,11 @@ class HistoryWindowConfig:
     action_history: bool = True
     """Past actions as tokens of the decision transformer (paper). False = a state-only history window,
     which avoids copying the previous action when demonstrations are few (the small study presets)."""
+    window_loading: str = "memory"
+    """How training batches get their history windows: 'memory' (the dataset's state / action columns
+    loaded once into tensors, windows gathered by frame index in the preprocessor) or
+    'delta_timestamps' (LeRobot's dataset assembles each sample's window). Same windows either way;
+    'memory' reads the dataset's parquet files from its root, so it needs a local LeRobot v3 dataset."""
     text_encoder: str = "minilm"
     """Frozen instruction encoder (MiniLM, 384-d, bundled offline)."""
 
@@ -85,6 +97,11 @@ class HistoryWindowConfig:
             raise ValueError(f"context_length must be >= 1, got {self.context_length}")
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
+        if self.window_loading not in WINDOW_LOADINGS:
+            raise ValueError(
+                f"--policy.window_loading={self.window_loading!r} is not one of {WINDOW_LOADINGS}: 'memory' "
+                "gathers history windows from in-memory columns, 'delta_timestamps' lets LeRobot's dataset do it."
+            )
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(
                 f"--policy.lr_schedule={self.lr_schedule!r} is not one of {LR_SCHEDULES}: 'constant' keeps "
@@ -97,12 +114,17 @@ class HistoryWindowConfig:
             )
 
     @property
-    def observation_delta_indices(self) -> list[int]:
+    def window_offsets(self) -> list[int]:
+        """Frame offsets of the history window relative to the current frame: ``1 - T, ..., 0``."""
         return list(range(1 - self.context_length, 1))
 
     @property
-    def action_delta_indices(self) -> list[int]:
-        return list(range(1 - self.context_length, 1))
+    def observation_delta_indices(self) -> list[int] | None:
+        return self.window_offsets if self.window_loading == "delta_timestamps" else None
+
+    @property
+    def action_delta_indices(self) -> list[int] | None:
+        return self.window_offsets if self.window_loading == "delta_timestamps" else None
 
     @property
     def reward_delta_indices(self) -> None:

@@ -47,8 +47,7 @@ BASE: dict[str, Any] = dict(
     policy_batch_size=64,
     policy_lr=3e-3,
     skill_predictor_lr=1e-3,
-    train_streaming=True,
-    train_full_shuffle=True,
+    policy_window_loading="memory",
     policy_dropout=0.0,
     policy_lr_schedule="cosine",
     policy_action_history=False,
@@ -101,8 +100,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_batch_size=128,
         policy_lr=1e-4,
         skill_predictor_lr=1e-5,
-        train_streaming=False,
-        train_full_shuffle=False,
         policy_dropout=None,
         policy_lr_schedule="constant",
         policy_action_history=True,
@@ -195,11 +192,10 @@ class StudyConfig:
     lisa_instruction_view: str | None = None
     """What every LISA variant's skill predictor reads of the chain instruction: 'tokens' (paper) or
     'clauses' (one MiniLM embedding per clause; --policy.instruction_view). LCBC is unchanged."""
-    train_streaming: bool | None = None
-    """lerobot-train --dataset.streaming (small presets: much cheaper data loading on CPU, local shuffle)."""
-    train_full_shuffle: bool | None = None
-    """With streaming: LeRobot's shuffle buffer holds the whole policy dataset, so batches are uniform
-    draws instead of the last few episodes read (kisa_lerobot.study.shuffle_buffer; CPU runs only)."""
+    policy_window_loading: str | None = None
+    """--policy.window_loading of every run: 'memory' (every preset: the history windows gathered from
+    the policy data's columns held in memory; lerobot-train's own sampler shuffles uniformly over every
+    frame) or 'delta_timestamps' (LeRobot's dataset assembles each sample's window)."""
     policy_dropout: float | None = None
     """Transformer dropout of LCBC and LISA (the full preset: None, the policies' own 0.1, paper). The
     small presets use 0, which their short runs fit better."""

@@ -15,10 +15,10 @@ finished stages and refuses to mix configs:
   f. results: results.md (Table-4 style, mean ± std over seeds), results.csv, results.png.
 
 How the small presets train, and why (figures in docs/results.md): policies read state-only copies
-of the demos (no cameras, no language rows) through ``--dataset.streaming=true``, far cheaper per
-sample on a CPU than LeRobot's map-style dataset; LeRobot's streaming shuffle buffer is made to hold
-the whole policy dataset (``--train_full_shuffle``, ``kisa_lerobot.study.shuffle_buffer``), since its
-1000-frame default draws each batch from the last few episodes read; dropout 0, a cosine lr decay
+of the demos (no cameras, no language rows) through LeRobot's map-style dataset, whose sampler draws
+uniformly over every frame, with ``--policy.window_loading=memory``: the history windows come from the
+state / action / skill columns loaded once into tensors (``kisa_lerobot.policy_common.windows``), not
+from LeRobot's per-sample window queries; dropout 0, a cosine lr decay
 from 3e-3 and a state-only history (with few demos a decision transformer that sees its past actions
 copies them). On a CPU all runs of a stage go through one warm server
 (``kisa_lerobot.study.warm_train``) that imports LeRobot and MiniLM once and forks a child per run
@@ -183,8 +183,6 @@ def stage_kisa(r: Resolved, root: Path, demos: dict[str, Path], enc: Encoders) -
 
 def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, dict[int, Path]]:
     """d. Every (method, seed) with lerobot-train; finished runs are skipped."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-
     from kisa_lerobot.study.policy_training import METHODS, PolicyRun, train_runs, train_runs_warm
 
     runs, stages, out = [], {}, {m: {} for m in r.methods}
@@ -205,18 +203,13 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 num_workers=r.train_num_workers,
                 lr=r.policy_lr,
                 skill_predictor_lr=r.skill_predictor_lr,
-                streaming=r.train_streaming,
+                window_loading=r.policy_window_loading,
                 action_history=r.policy_action_history,
                 instruction_view=r.lisa_instruction_view,
                 dropout=r.policy_dropout,
                 lr_schedule=r.policy_lr_schedule,
-                shuffle_buffer=(
-                    LeRobotDatasetMetadata(variant["repo_id"], root=variant["root"]).total_frames
-                    if r.train_full_shuffle
-                    else None
-                ),
             )
-            conf = {"command": run.command()[1:], "shuffle_buffer": run.shuffle_buffer}
+            conf = {"command": run.command()[1:]}
             stage = Stage(f"policies/{m}/seed{seed}", d, conf)
             out[m][seed] = run.pretrained_dir
             if stage.is_done():

@@ -62,14 +62,9 @@ class PolicyRun:
     instruction_view: str | None = None
     """What LISA's skill predictor reads of the instruction, 'tokens' or 'clauses' (None: the policy's
     default, tokens as in the paper); LCBC always reads the pooled sentence embedding."""
-    streaming: bool = False
-    """Read the dataset through LeRobot's StreamingLeRobotDataset (needs num_workers >= 1): sequential
-    parquet reads plus a shuffle buffer, ~10x cheaper per sample on CPU than map-style random access
-    with a history window; LeRobot's buffer holds 1000 frames (a local shuffle), see shuffle_buffer."""
-    shuffle_buffer: int | None = None
-    """Frames in the streaming shuffle buffer (None: LeRobot's 1000; the dataset's frame count = a full
-    shuffle every pass, see ``kisa_lerobot.study.shuffle_buffer``). lerobot-train has no flag for it, so
-    only ``train_runs_warm`` (whose forked children set it before calling LeRobot) can honour it."""
+    window_loading: str | None = None
+    """--policy.window_loading: 'memory' (history windows gathered from in-memory columns) or
+    'delta_timestamps' (LeRobot's dataset assembles them); None: the policy's default (memory)."""
     dropout: float | None = None
     """Transformer dropout of the policy (None: the policy's default, 0.1 as in the paper)."""
     lr_schedule: str | None = None
@@ -88,11 +83,6 @@ class PolicyRun:
         if self.method not in METHODS:
             raise ValueError(f"Unknown method {self.method!r}; choose from {sorted(METHODS)}.")
         policy_type, flags, _ = METHODS[self.method]
-        if self.streaming and self.num_workers < 1:
-            raise ValueError(
-                "streaming=True needs num_workers >= 1 (LeRobot shards a streaming dataset over its loader "
-                "workers; with 0 workers it yields nothing)."
-            )
         tuned = [f"--policy.optimizer_lr={self.lr}"] if self.lr is not None else []
         if policy_type == "lisa" and self.skill_predictor_lr is not None:
             tuned.append(f"--policy.skill_predictor_lr={self.skill_predictor_lr}")
@@ -104,13 +94,8 @@ class PolicyRun:
             tuned.append(f"--policy.dropout={self.dropout}")
         if self.lr_schedule is not None:
             tuned.append(f"--policy.lr_schedule={self.lr_schedule}")
-        if self.streaming:
-            tuned.append("--dataset.streaming=true")
-        if self.shuffle_buffer is not None and not self.streaming:
-            raise ValueError(
-                "shuffle_buffer applies to LeRobot's streaming dataset only: set streaming=True or leave it None "
-                "(the map-style dataset already samples uniformly)."
-            )
+        if self.window_loading is not None:
+            tuned.append(f"--policy.window_loading={self.window_loading}")
         if self.num_workers > 0 and self.device == "cpu":
             # LeRobot's default "spawn" re-imports torch + LeRobot in every loader worker (tens of
             # seconds here); the CPU-only parent holds no CUDA state, so fork is safe and instant.
@@ -217,7 +202,6 @@ def train_runs_warm(
                 "argv": run.command()[1:],
                 "log": str(run.log_path),
                 "cwd": str(run.output_dir.parent),
-                "shuffle_buffer": run.shuffle_buffer,
             }
             for run in runs
         ],
@@ -269,12 +253,6 @@ def train_runs(
     """Run every ``lerobot-train`` in ``runs`` (``jobs`` at a time); ``on_done(run, seconds)`` is
     called as each one finishes successfully. Raises ``PolicyTrainingError`` on the first failure
     (after the runs already going have finished)."""
-    custom = [f"{r.method}/seed{r.seed}" for r in runs if r.shuffle_buffer is not None]
-    if custom:
-        raise ValueError(
-            f"Runs {custom} set shuffle_buffer, which a plain lerobot-train process cannot take (no such flag): "
-            "train them with train_runs_warm (CPU), or use the map-style dataset (streaming=False)."
-        )
     queue = list(runs)[::-1]
     active: list[tuple[PolicyRun, subprocess.Popen, float]] = []
     failures: list[str] = []

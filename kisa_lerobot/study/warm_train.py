@@ -9,8 +9,7 @@ that calls LeRobot's own ``lerobot_train.main()`` with the run's argv, exactly w
 process with its own seed, logging and accelerate state, and writes its own ``train.log``.
 
 Protocol: the parent sends one JSON document on stdin, ``{"jobs": N, "runs": [{"argv": [...],
-"log": path, "cwd": path, "shuffle_buffer": frames or null}, ...]}`` (the buffer: see
-``kisa_lerobot.study.shuffle_buffer``); the server prints one JSON line per finished run,
+"log": path, "cwd": path}, ...]}``; the server prints one JSON line per finished run,
 ``{"index": i, "rc": exit_code, "seconds": s}``, and stops starting new runs after the first
 failure (``{"stop": true}`` on stdin is not needed: closing stdin is enough).
 
@@ -48,11 +47,6 @@ def _child(run: dict) -> None:
     sys.stdout = os.fdopen(1, "w", buffering=1, closefd=False)
     sys.stderr = os.fdopen(2, "w", buffering=1, closefd=False)
     os.chdir(run["cwd"])
-    if run.get("shuffle_buffer") is not None:
-        from kisa_lerobot.study.shuffle_buffer import use_streaming_shuffle_buffer
-
-        use_streaming_shuffle_buffer(int(run["shuffle_buffer"]))
-        print(f"kisa warm_train: streaming shuffle buffer of {int(run['shuffle_buffer'])} frames", flush=True)
     sys.argv = ["lerobot-train", *run["argv"]]
     code = 0
     try:

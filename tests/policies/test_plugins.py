@@ -128,7 +128,7 @@ def test_lisa_lerobot_train_resume_reload(lisa_run, annotated_dataset_root):
     raw = next(_loader(annotated_dataset_root, ANNOTATED_REPO, policy.config))
     batch = pre(dict(raw))
     skills = batch[SKILL_INDEX]
-    assert skills.shape == (8, policy.config.context_length)
+    assert skills.shape == (8, len(policy.config.window_offsets))
     assert torch.equal(skills[:, -1], raw[SKILL_INDEX].reshape(-1))  # the dataset's own column, current frame
     valid = ~batch["observation.state_is_pad"]
     assert (skills[valid] >= 0).all()
@@ -167,7 +167,7 @@ def test_lisa_finetune_on_another_annotated_dataset_uses_its_skills(lisa_run, re
     raw = next(_loader(relabelled_dataset_root, "local/policy_relabelled", policy.config))
     batch = pre(dict(raw))
     old = batch[SKILL_INDEX]
-    new = policy.annotated_skills(batch, policy.config.context_length)
+    new = policy.annotated_skills(batch, len(policy.config.window_offsets))
     assert torch.equal(new[:, -1], raw[SKILL_INDEX].reshape(-1))
     valid = ~batch["observation.state_is_pad"]
     assert torch.equal(new[valid], (old[valid] + 1) % 3)

@@ -50,11 +50,9 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
         )
         assert train_cfg["dataset"]["root"] == str(root / "policy_data" / variant / "data")
         assert train_cfg["policy"]["skill_source"] == source
-    # the small presets: LeRobot's streaming shuffle buffer holds the whole policy dataset; dropout 0
-    frames = json.loads((root / "policy_data/ground_truth/data/meta/info.json").read_text())["total_frames"]
-    assert (
-        f"streaming shuffle buffer of {frames} frames" in (root / "policies/lcbc/seed0/train.log").read_text()
-    )
+    # the small presets: map-style dataset (uniform sampling), windows gathered in memory; dropout 0
+    assert train_cfg["dataset"]["streaming"] is False
+    assert train_cfg["policy"]["window_loading"] == "memory"
     assert train_cfg["policy"]["dropout"] == 0.0
     for variant in ("ground_truth", "kisa", "weak"):  # training copies: skill columns, no language rows
         features = json.loads((root / "policy_data" / variant / "data/meta/info.json").read_text())[

@@ -85,7 +85,7 @@ def test_lerobot_train_command_has_the_required_flags(tmp_path):
         PolicyRun("bc", 0, tmp_path, "x", tmp_path, 1, 1).command()
 
 
-def test_streaming_and_learning_rate_flags(tmp_path):
+def test_window_loading_and_learning_rate_flags(tmp_path):
     from kisa_lerobot.study.policy_training import PolicyRun
 
     def cmd(method, **kw):
@@ -96,7 +96,7 @@ def test_streaming_and_learning_rate_flags(tmp_path):
         num_workers=1,
         lr=1e-3,
         skill_predictor_lr=2e-4,
-        streaming=True,
+        window_loading="memory",
         action_history=False,
         instruction_view="clauses",
     )
@@ -105,19 +105,17 @@ def test_streaming_and_learning_rate_flags(tmp_path):
         "--policy.instruction_view=clauses",
         "--policy.optimizer_lr=0.001",
         "--policy.skill_predictor_lr=0.0002",
-        "--dataset.streaming=true",
+        "--policy.window_loading=memory",
         "--dataloader_multiprocessing_context=fork",
     ):
         assert flag in lisa
     lcbc = cmd("lcbc", lr=1e-3, skill_predictor_lr=2e-4, instruction_view="clauses")  # no skill predictor
     assert "--policy.optimizer_lr=0.001" in lcbc
     assert not any(
-        f.startswith(("--policy.skill_predictor_lr", "--policy.instruction_view", "--dataset.streaming"))
+        f.startswith(("--policy.skill_predictor_lr", "--policy.instruction_view", "--policy.window_loading"))
         for f in lcbc
     )
     assert not any("multiprocessing_context" in f for f in cmd("lcbc", num_workers=1, device="cuda"))
-    with pytest.raises(ValueError, match="num_workers >= 1"):
-        cmd("lcbc", streaming=True)
 
 
 def test_presets_override_one_base_and_flags_override_presets():

@@ -199,9 +199,7 @@ class LISAPolicy(PreTrainedPolicy):
                     "looking skills up in the training dataset's own table instead."
                 )
                 self._warned_stale_table = True
-            skills = lookup_window(
-                *self._dataset_table, batch["index"], self.config.observation_delta_indices
-            )
+            skills = lookup_window(*self._dataset_table, batch["index"], self.config.window_offsets)
         if skills is None:
             raise KeyError(
                 f"Batch has no {SKILL_INDEX!r} although --policy.skill_source=annotations. Preprocess training "

@@ -1,6 +1,7 @@
-"""LISA's processors: LeRobot's default pipeline (dataset stds floored at ``normalization_min_std``,
-see ``kisa_lerobot.policy_common.stats``), plus (annotations mode) the step that carries
-the dataset's ``skill_index`` column to ``forward`` (see ``kisa_lerobot.policy_common.annotations``).
+"""LISA's processors: the pipeline LCBC uses (``kisa_lerobot.policy_common.processors``: LeRobot's
+default steps, dataset stds floored at ``normalization_min_std``, the in-memory history windows of
+``--policy.window_loading=memory``), plus (annotations mode) the step that carries the dataset's
+``skill_index`` column to ``forward`` (see ``kisa_lerobot.policy_common.annotations``).
 
 The lookup step sits after batching and before the device move; its table is saved with the
 preprocessor (safetensors), so a resumed run gets the same skills without the raw column.
@@ -12,10 +13,9 @@ from typing import Any
 
 import torch
 from lerobot.processor import PolicyAction, PolicyProcessorPipeline
-from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
 from kisa_lerobot.policy_common.annotations import SkillAnnotationLookupStep, require_annotated
-from kisa_lerobot.policy_common.stats import floor_std
+from kisa_lerobot.policy_common.processors import make_state_policy_processors, training_dataset_meta
 
 from .configuration_lisa import LISAConfig
 
@@ -28,17 +28,12 @@ def make_lisa_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    s = make_default_policy_processor_steps(config, floor_std(dataset_stats, config.normalization_min_std))
-    input_steps = [s.rename_observations, s.add_batch_dim]
+    extra = []
     if config.skill_source == "annotations":
-        # lerobot-train passes no dataset_meta to policy processor factories; make_policy leaves it on the config.
-        meta = dataset_meta if dataset_meta is not None else getattr(config, "_runtime_dataset_meta", None)
+        meta = training_dataset_meta(config, dataset_meta)
         if meta is not None:
             require_annotated(meta)
-            input_steps.append(SkillAnnotationLookupStep.from_dataset(meta, config.observation_delta_indices))
+            extra.append(SkillAnnotationLookupStep.from_dataset(meta, config.window_offsets))
         else:  # rollout-only pipeline: there is no dataset index to look up
-            input_steps.append(
-                SkillAnnotationLookupStep(offsets=config.observation_delta_indices, num_frames=0)
-            )
-    input_steps += [s.to_device, s.normalize]
-    return make_policy_processor_pipelines(input_steps=input_steps, output_steps=[s.unnormalize, s.to_cpu])
+            extra.append(SkillAnnotationLookupStep(offsets=config.window_offsets, num_frames=0))
+    return make_state_policy_processors(config, dataset_stats, dataset_meta, extra)
