@@ -77,6 +77,11 @@ class RolloutHistory:
         self.steps: torch.Tensor | None = None  # [B] steps taken since the row restarted
         self.tasks: list[str] | None = None
         self.extras: dict[str, torch.Tensor] = {}  # name -> [B, T, ...]
+        self._reset_rows: set[int] = set()
+
+    def reset_rows(self, rows) -> None:
+        """Restart the given rows at their next ``push`` (forget their history, step count 0)."""
+        self._reset_rows.update(int(r) for r in rows)
 
     def push(self, state: torch.Tensor, tasks: list[str], action_dim: int) -> torch.Tensor:
         """Append the current state [B, S]; returns a bool [B] of rows that just restarted."""
@@ -92,12 +97,17 @@ class RolloutHistory:
             restarted = torch.ones(b, dtype=torch.bool, device=state.device)
         else:
             restarted = torch.tensor(
-                [a != c for a, c in zip(tasks, self.tasks, strict=True)], device=state.device
+                [
+                    a != c or i in self._reset_rows
+                    for i, (a, c) in enumerate(zip(tasks, self.tasks, strict=True))
+                ],
+                device=state.device,
             )
             self.tasks = list(tasks)
             if restarted.any():
                 self.valid[restarted] = False
                 self.steps[restarted] = 0
+        self._reset_rows.clear()
         self.states = torch.roll(self.states, -1, dims=1)
         self.actions = torch.roll(self.actions, -1, dims=1)
         self.valid = torch.roll(self.valid, -1, dims=1)

@@ -7,10 +7,12 @@ policy from its class's ``from_pretrained`` and the pre/post-processors from
 ``make_pre_post_processors(pretrained_path=...)`` (the saved normalisation statistics and, for
 LISA with annotations, its saved lookup step).
 
-Each vector-env slot restarts independently (a new chain, or in "subtask" mode a new subtask),
-while a LeRobot policy keeps one history for its whole batch; so every slot gets its own policy
-instance, each loaded from the checkpoint (not deep-copied: the policies hold a shared, lock-guarded
-text-embedding cache that must not be duplicated).
+Batched: one policy drives every vector-env slot with ONE forward per step
+(``BatchedPolicyAdapter``); slots restart independently (a new chain, or in "subtask" mode a new
+subtask) through the policies' ``reset_rows``. The per-slot alternative (``SlotPolicies``: one
+policy instance per slot, each called with a batch of one, each loaded from the checkpoint rather
+than deep-copied, since the policies share a lock-guarded text-embedding cache) is kept as the
+reference the batched rollout is tested against, and for policies that cannot restart one row.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from kisa_lerobot.cli import UserError
-from kisa_lerobot.sim.playtable.chain_policies import LeRobotPolicyAdapter
+from kisa_lerobot.sim.playtable.chain_policies import BatchedPolicyAdapter, LeRobotPolicyAdapter
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, SymbolicState
 
 INSTRUCTION_MODES = ("chain", "subtask")
@@ -107,8 +109,18 @@ def _rows(obs: Any, rows: list[int]) -> Any:
     return obs[rows]
 
 
-class CheckpointChainPolicy(SlotPolicies):
-    """One freshly loaded policy per slot from a LeRobot checkpoint, sharing its processors."""
+class CheckpointChainPolicy(BatchedPolicyAdapter):
+    """A LeRobot checkpoint driving every slot of the vector env, one batched forward per step."""
+
+    def __init__(self, checkpoint_dir: str | Path, device: str = "cpu"):
+        policy, pre, post = load_pretrained(checkpoint_dir, device)
+        super().__init__(policy, pre, post)
+        self.policy_type = policy.name
+
+
+class CheckpointSlotPolicies(SlotPolicies):
+    """One freshly loaded policy per slot from a LeRobot checkpoint, sharing its processors (the
+    unbatched reference: one forward per slot and step)."""
 
     def __init__(self, checkpoint_dir: str | Path, num_envs: int, device: str = "cpu"):
         policy, pre, post = load_pretrained(checkpoint_dir, device)
@@ -167,6 +179,7 @@ def rollout_checkpoint(
     use_async: bool = True,
     output: str | Path | None = None,
     progress: bool = True,
+    batched: bool = True,
 ):
     """CALVIN's protocol for a trained lcbc / lisa checkpoint -> ``EvalResult`` (success at 1..5,
     average length, per-task success; ``.to_json()``).
@@ -175,6 +188,7 @@ def rollout_checkpoint(
     ``num_chains`` must be its length or 0); chain ``i`` runs with env seed ``seed + i``, so two
     checkpoints evaluated with the same arguments face exactly the same chains and start poses.
     The policies are state-based, so the env does not render (same physics, no camera cost).
+    ``batched``: one policy forward per step for all ``num_envs`` slots (False: one per slot).
     """
     from kisa_lerobot.sim.playtable.chains import sample_chains
 
@@ -189,7 +203,7 @@ def rollout_checkpoint(
     num_envs = max(1, min(num_envs, len(chains)))
     vec = make_rollout_env(num_envs, len(chains[0][1]), instruction_mode, use_async)
     try:
-        result = evaluate_checkpoint(checkpoint_dir, vec, chains, seed, device, progress)
+        result = evaluate_checkpoint(checkpoint_dir, vec, chains, seed, device, progress, batched)
     finally:
         vec.close()
     if output is not None:
@@ -218,9 +232,15 @@ def evaluate_checkpoint(
     seed: int = 0,
     device: str = "cpu",
     progress: bool = True,
+    batched: bool = True,
 ):
-    """One checkpoint on ``chains`` in an existing vector env (from ``make_rollout_env``)."""
+    """One checkpoint on ``chains`` in an existing vector env (from ``make_rollout_env``); ``batched``:
+    one policy forward per step for every slot (False: the per-slot reference)."""
     from kisa_lerobot.sim.playtable.evaluation import evaluate
 
-    policy = CheckpointChainPolicy(checkpoint_dir, vec.num_envs, device)
+    policy = (
+        CheckpointChainPolicy(checkpoint_dir, device)
+        if batched
+        else CheckpointSlotPolicies(checkpoint_dir, vec.num_envs, device)
+    )
     return evaluate(policy, vec, list(chains), seed=seed, progress=progress)

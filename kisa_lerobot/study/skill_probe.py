@@ -53,8 +53,8 @@ def first_skill_accuracy(
 
     if num_chains < 1:
         raise ValueError(f"num_chains must be >= 1, got {num_chains}.")
-    policy = CheckpointChainPolicy(checkpoint, 1, device)
-    inner = policy.policies[0]
+    policy = CheckpointChainPolicy(checkpoint, device)
+    inner = policy.policy
     names = getattr(inner.config, "skill_names", None)
     if policy.policy_type != "lisa" or inner.config.skill_source != "annotations" or not names:
         raise ValueError(

@@ -64,6 +64,58 @@ class ExpertPolicy:
         return np.stack(self.vec_env.call("expert_action")).astype(np.float32)
 
 
+class BatchedPolicyAdapter:
+    """One LeRobot policy driving every slot of the vector env with ONE batched call per step.
+
+    The policy must be able to restart single rows of its batch (``reset_rows(rows)``, as LCBC and
+    LISA can): the evaluator starts a new chain (or, in "subtask" mode, a new subtask) in one slot
+    while the others go on. A parked slot (the evaluator passes it an empty instruction once the
+    chain queue is empty) keeps its last instruction and its row is computed and discarded (it gets
+    a zero action), so the batch keeps its size and no other row is restarted. Observations go
+    through LeRobot's ``preprocess_observation`` and the instructions become the batch's ``task``,
+    as in lerobot-eval's rollout.
+    """
+
+    def __init__(self, policy, preprocessor=None, postprocessor=None):
+        if not callable(getattr(policy, "reset_rows", None)):
+            raise TypeError(
+                f"{type(policy).__name__} cannot restart single rows of its batch (no reset_rows(rows)); "
+                "drive it with LeRobotPolicyAdapter (one policy copy per env slot) instead."
+            )
+        policy.eval()
+        self.policy = policy
+        self.preprocessor = preprocessor
+        self.postprocessor = postprocessor
+        self._tasks: list[str] | None = None
+
+    def reset(self, batch_indices: Sequence[int]) -> None:
+        self.policy.reset_rows(list(batch_indices))
+
+    def act(self, obs: dict[str, Any], instructions: list[str]) -> np.ndarray:
+        import torch
+        from lerobot.envs.utils import preprocess_observation
+
+        live = [bool(text) for text in instructions]
+        if not any(live):
+            return np.zeros((len(instructions), ACTION_DIM), dtype=np.float32)
+        if self._tasks is None or len(self._tasks) != len(instructions):
+            first = next(t for t in instructions if t)
+            self._tasks = [first] * len(instructions)
+        self._tasks = [text if text else old for text, old in zip(instructions, self._tasks, strict=True)]
+        batch: dict[str, Any] = dict(preprocess_observation(obs))
+        batch["task"] = list(self._tasks)
+        if self.preprocessor is not None:
+            batch = self.preprocessor(batch)
+        with torch.inference_mode():
+            action = self.policy.select_action(batch)
+        if self.postprocessor is not None:
+            action = self.postprocessor(action)
+        actions = action.detach().to("cpu").float().numpy().reshape(len(instructions), -1)[:, :ACTION_DIM]
+        actions = np.ascontiguousarray(actions, dtype=np.float32)
+        actions[~np.asarray(live)] = 0.0
+        return actions
+
+
 class LeRobotPolicyAdapter:
     """A LeRobot `PreTrainedPolicy` (with its pre/post-processors, as `make_pre_post_processors`
     builds them) as a `ChainPolicy`.

@@ -43,6 +43,11 @@ class LCBCPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         self.history.reset()
 
+    def reset_rows(self, rows) -> None:
+        """Forget the rollout history of the given batch rows only (their next step starts afresh),
+        for an evaluator that steps many envs in one batch and starts their episodes at different times."""
+        self.history.reset_rows(rows)
+
     def _prefix(self, tasks: list[str], device) -> torch.Tensor:
         return self.instruction_proj(self.text.pooled(tasks, device))[:, None]
 

@@ -174,6 +174,12 @@ class LISAPolicy(PreTrainedPolicy):
         self.history.reset()
         self._current = None
 
+    def reset_rows(self, rows) -> None:
+        """Forget the rollout history of the given batch rows only (their next step starts afresh and
+        chooses a new skill), for an evaluator that steps many envs in one batch and starts their
+        episodes at different times."""
+        self.history.reset_rows(rows)
+
     # --------------------------------------------------------------- training
     def _decision_positions(self, batch: dict, t: int, device) -> torch.Tensor:
         """Window position j0 of the last skill decision before each sample's frame."""
