@@ -31,3 +31,15 @@ def camera_env():
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One intra-op torch thread: on the project's 2 shared cores a second one makes each small
+    forward wait on the other (measured 25x slower per LCBC step under load)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import replace
 from itertools import product
 
 import numpy as np
@@ -61,7 +62,9 @@ def test_rules_examples():
     # While holding a block, only placing / stacking is possible.
     assert {t for t, _ in C.possible_tasks(held)} <= {"place_in_slider", "place_in_drawer", "stack_block"}
     assert C.is_possible(held, "stack_block")  # pink is the only block left on the table
-    assert not C.is_possible(held, "place_in_slider")  # the open half holds the blue block
+    # CALVIN's place_in_slider: the half named by the door's side, occupied or not.
+    assert C.apply_task(held, "place_in_slider").red_block == "slider_right"
+    assert C.apply_task(replace(held, slider="left"), "place_in_slider").red_block == "slider_left"
     assert not C.is_possible(held, "place_in_drawer")
     stacked = C.apply_task(held, "stack_block")
     assert (stacked.red_block, stacked.pink_block) == (C.STACKED_TOP, C.STACKED_BOTTOM)
@@ -166,7 +169,11 @@ def test_deterministic_and_exclusion():
 
 def test_chain_instruction():
     text = C.chain_instruction(["open_drawer", "turn_on_led"])
-    assert text == f"{TASKS['open_drawer'].instruction}, then {TASKS['turn_on_led'].instruction}"
+    held_out = [TASKS[t].eval_instructions[0] for t in ("open_drawer", "turn_on_led")]
+    assert text == f"{held_out[0]}, then {held_out[1]}"
+    assert C.chain_instruction(["open_drawer"], "train") == TASKS["open_drawer"].instructions[0]
+    assert C.current_instruction(["open_drawer", "turn_on_led"], 1, "chain") == text
+    assert C.current_instruction(["open_drawer", "turn_on_led"], 1, "subtask") == held_out[1]
 
 
 def test_articulated_task_set_chains():
@@ -221,17 +228,22 @@ def test_skill_library_of_a_task_set():
 
 
 def test_a_chain_instruction_names_the_library_skills_of_its_tasks():
-    """Every task's instruction is a phrasing of its skill, so --align_to_task can read any chain."""
+    """Every training phrasing of a task names its skill, so --align_to_task can read any demo."""
     from kisa_lerobot.model.chain_alignment import parse_chain
-    from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library, task_set
+    from kisa_lerobot.sim.playtable.tasks import (
+        draw_instructions,
+        skill_index_of_task,
+        skill_library,
+        task_set,
+    )
 
     for name in ("all", "articulated"):
         tasks = task_set(name)
         lib = skill_library(tasks)
-        _, chain = C.sample_chain(np.random.default_rng(3), 5, tasks=list(tasks))
-        assert parse_chain(C.chain_instruction(chain), lib.aliases()) == [
-            skill_index_of_task(t, tasks) for t in chain
-        ]
+        rng = np.random.default_rng(3)
+        _, chain = C.sample_chain(rng, 5, tasks=list(tasks))
+        demo_task = C.join_instructions(draw_instructions(chain, rng))
+        assert parse_chain(demo_task, lib.aliases()) == [skill_index_of_task(t, tasks) for t in chain]
         for s in lib.skills:  # the skill's own phrase stays first: it is what the text encoders embed
             assert s.text == s.instructions[0]
     lift = skill_library().skills[skill_library().index("lift_block_from_drawer")]

@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 
 from kisa_lerobot.sim.playtable import demos
+from kisa_lerobot.sim.playtable.chains import eval_chain_keys, eval_chain_overlap, join_instructions
 from kisa_lerobot.sim.playtable.demos import DemoConfig, generate_demos, generate_with_retries
+from kisa_lerobot.sim.playtable.state import SymbolicState
+from kisa_lerobot.sim.playtable.tasks import TASKS
 
 
 def small_config(tmp_path, **kw) -> DemoConfig:
@@ -118,6 +121,10 @@ def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypa
         assert s["tasks"] == direct.tasks and s["keyframes"] == direct.keyframes
         assert ann[ep].keyframes.tolist() == s["keyframes"]
         assert [seg.skill for seg in ann[ep].segments] == [skill_index_of_task(t) for t in s["tasks"]]
+        # labelled with one training phrasing per subtask (CALVIN's training annotations)
+        assert s["instructions"] == direct.instructions
+        assert all(p in TASKS[t].instructions for p, t in zip(s["instructions"], s["tasks"], strict=True))
+        assert ds[episode_range(ds, ep)[0]]["task"] == join_instructions(s["instructions"])
         states = np.stack(
             [ds[int(i)]["observation.environment_state"].numpy() for i in range(*episode_range(ds, ep))]
         )
@@ -133,6 +140,11 @@ def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypa
     assert stats["mean"].shape == (3, 1, 1) and stats["std"].shape == (3, 1, 1)
     np.testing.assert_allclose(stats["mean"].ravel(), direct.static.mean(axis=(0, 1, 2)) / 255, atol=0.05)
     assert ds.meta.tasks is not None and len(ds.meta.tasks) >= 1
+    # no held-out evaluation phrasing occurs in any task string of the demos
+    held_out = [p for t in TASKS.values() for p in t.eval_instructions]
+    for split in paths.values():
+        for text in LeRobotDataset("local/x", root=split, video_backend="pyav").meta.tasks.index:
+            assert not any(h in text for h in held_out), text
     assert (tmp_path / "demos" / "contact_sheet.png").stat().st_size > 10_000
 
 
@@ -179,11 +191,24 @@ def test_articulated_perturbed_demos(tmp_path):
 
     tasks = task_set("articulated")
     cfg = small_config(
-        tmp_path, test_episodes=0, task_set="articulated", perturb_actions=0.3, contact_sheet=False
+        tmp_path,
+        test_episodes=0,
+        task_set="articulated",
+        perturb_actions=0.3,
+        contact_sheet=False,
+        allow_eval_chains=True,  # kept, and reported
     )
     paths = generate_demos(cfg)
     assert read_skill_library(paths["train"]) == skill_library(tasks)
     summaries = json.loads((paths["train"] / demos.EPISODES_META_FILE).read_text())
+    keys = eval_chain_keys(demos.eval_chain_list(cfg))
+    overlaps = [eval_chain_overlap(SymbolicState(**s["initial_state"]), s["tasks"], keys) for s in summaries]
+    assert [s["eval_overlap"] for s in summaries] == overlaps
+    assert demos.eval_overlap_report(paths["train"]) == {
+        "episodes": 2,
+        "overlapping": sum(k > 0 for k in overlaps),
+        "whole_chain": sum(k >= 5 for k in overlaps),
+    }
     ann = read_annotations(open_dataset(None, root=paths["train"]))
     env = PlaytableEnv(static_size=48, gripper_camera=False)
     for ep, s in enumerate(summaries):

@@ -154,3 +154,72 @@ def test_lerobot_eval_runs_on_the_plugin(tmp_path, tiny_act):
     overall = info["overall"]
     assert overall["n_episodes"] == 2
     assert overall["pc_success"] == 0.0  # an untrained policy with 3 steps per subtask finishes no chain
+
+
+def test_lerobot_eval_in_subtask_mode_resets_per_subtask_and_reports_success_at_k(caplog, one_torch_thread):
+    """LeRobot's own eval_policy on the plugin in CALVIN's subtask mode, with a real LCBC policy whose
+    actions are replaced by the scripted experts' (so subtasks get done): the policy's history
+    restarts exactly when a slot's instruction moves to the next subtask, the instructions are the
+    held-out phrasings, and the env reports success at 1..3 matching lerobot-eval's per-episode
+    summed rewards."""
+    import logging
+
+    import torch
+    from lerobot.envs.factory import make_env_pre_post_processors
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy
+
+    from kisa_lerobot.sim.playtable.tasks import TASKS
+    from kisa_lerobot.study.rollout import untrained_policy
+
+    register_third_party_plugins()
+    cfg = make_env_config(
+        "playtable",
+        static_size=16,
+        gripper_camera=False,
+        instruction_mode="subtask",
+        chain_length=3,
+        task_set="articulated",
+        subtask_steps=70,
+    )
+    vec = make_env(cfg, n_envs=2, use_async_envs=False)["playtable"][0]
+    policy = untrained_policy("lcbc")
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=None)
+    env_pre, env_post = make_env_pre_post_processors(env_cfg=cfg, policy_cfg=policy.config)
+    lcbc_select = policy.select_action
+    seen = []
+
+    def expert_driven(batch, **kwargs):
+        lcbc_select(batch)  # LCBC's own history update, what lerobot-eval's rollout drives
+        seen.append((list(batch["task"]), policy.history.steps.tolist()))
+        return torch.from_numpy(np.stack(vec.call("expert_action")))
+
+    policy.select_action = expert_driven
+    try:
+        info = eval_policy(vec, policy, env_pre, env_post, pre, post, n_episodes=2, start_seed=11)
+        chains = vec.get_attr("chain")
+    finally:
+        with caplog.at_level(logging.INFO, logger="kisa_lerobot.sim.playtable.chain_protocol"):
+            vec.close()
+    done = [int(e["sum_reward"]) for e in info["per_episode"]]
+    assert vec.results() == {
+        "num_chains": 2,
+        "success_at": [float(np.mean(np.array(done) >= k)) for k in (1, 2, 3)],
+        "avg_len": float(np.mean(done)),
+    }
+    assert "success at 1: " in caplog.text and "subtask instructions" in caplog.text
+    restarts = 0
+    for slot, (_, tasks) in enumerate(chains):
+        told = [s[0][slot] for s in seen]
+        steps = [s[1][slot] for s in seen]
+        held_out = [TASKS[t].eval_instructions[0] for t in tasks]
+        assert told[0] == held_out[0] and set(told) <= set(held_out)
+        assert steps[0] == 1  # steps since the slot's history (re)started, counted after each action
+        for t in range(1, len(told)):
+            if told[t] != told[t - 1]:  # the next subtask's instruction: the history starts over
+                assert held_out.index(told[t]) == held_out.index(told[t - 1]) + 1
+                assert steps[t] == 1
+                restarts += 1
+            else:
+                assert steps[t] == steps[t - 1] + 1
+    assert restarts >= 2 and sum(done) >= 3  # the experts got through several subtasks

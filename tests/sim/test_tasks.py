@@ -5,51 +5,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scene_pairs import at, scene, yaw
 from scipy.spatial.transform import Rotation
 
 from kisa_lerobot.sim.playtable import tasks as T
 from kisa_lerobot.sim.playtable.state import (
-    BLOCK_SLICES,
     BLOCKS,
     DRAWER,
     GREEN_LED,
     LIGHTBULB,
-    ROBOT_OBS_DIM,
-    SCENE_OBS_DIM,
     SLIDER,
     SceneInfo,
 )
-
-TABLE_POS = {"red": (0.05, -0.10, 0.02), "blue": (0.20, -0.05, 0.02), "pink": (-0.10, -0.12, 0.02)}
-
-
-def scene(joints=None, poses=None, contacts=None) -> SceneInfo:
-    """A scene with every block on the table unless overridden.
-
-    joints: {index: value}; poses: {color: (xyz, euler)}; contacts: {color: set}.
-    """
-    obs = np.zeros(SCENE_OBS_DIM)
-    obs[SLIDER] = 0.02
-    obs[DRAWER] = 0.01
-    for c in BLOCKS:
-        obs[BLOCK_SLICES[c]][:3] = TABLE_POS[c]
-    for i, v in (joints or {}).items():
-        obs[i] = v
-    for c, (xyz, euler) in (poses or {}).items():
-        obs[BLOCK_SLICES[c]] = np.concatenate([xyz, euler])
-    cont = {c: frozenset({"table"}) for c in BLOCKS}
-    for c, s in (contacts or {}).items():
-        cont[c] = frozenset(s)
-    return SceneInfo(scene_obs=obs, robot_obs=np.zeros(ROBOT_OBS_DIM), contacts=cont)
-
-
-def at(color, dx=0.0, dy=0.0, dz=0.0, euler=(0.0, 0.0, 0.0)):
-    x, y, z = TABLE_POS[color]
-    return (np.array([x + dx, y + dy, z + dz]), np.array(euler))
-
-
-def yaw(deg):
-    return tuple(Rotation.from_euler("z", deg, degrees=True).as_euler(T.EULER_SEQ))
 
 
 def pairs() -> dict[str, tuple[SceneInfo, SceneInfo]]:
@@ -129,7 +96,7 @@ def test_catalogue():
     assert len(T.TASKS) == 34
     assert len(T.CATEGORIES) == 11 and {t.category for t in T.TASKS.values()} == set(T.CATEGORIES)
     assert len(T.SKILLS) == 20 and {t.skill for t in T.TASKS.values()} == set(T.SKILLS)
-    assert len({t.instruction for t in T.TASKS.values()}) == 34
+    assert len({t.eval_instructions[0] for t in T.TASKS.values()}) == 34
     assert set(PAIRS) == set(T.TASKS)
     lib = T.skill_library()
     assert lib.names == T.SKILLS
@@ -175,9 +142,7 @@ def test_thresholds_are_strict():
         scene(),
         scene(poses={"red": at("red", euler=yaw(80))}, contacts={"red": {"gripper"}}),
     )
-    # Lifting a block that was already held, or that is still touching the table, does not count.
-    lifted = scene(poses={"red": at("red", dz=0.08)}, contacts={"red": {"gripper"}})
-    assert not T.task_success("lift_red_block_table", scene(contacts={"red": {"table", "gripper"}}), lifted)
+    # Lifting a block that is still touching the table does not count.
     assert not T.task_success(
         "lift_red_block_table",
         scene(),

@@ -16,6 +16,7 @@ works with an AsyncVectorEnv: experts need the privileged simulator state, which
 
 from __future__ import annotations
 
+import logging
 import warnings
 from collections.abc import Iterable
 from typing import Any
@@ -25,9 +26,11 @@ import numpy as np
 
 from kisa_lerobot.sim.playtable.chains import sample_chain
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, SymbolicState
+from kisa_lerobot.sim.playtable.tasks import task_set as named_task_set
 
 CALVIN_SUBTASK_STEPS = 360
 CALVIN_HZ = 30
+logger = logging.getLogger(__name__)
 IDLE = "idle"  # a `pending_chain` value: park the sub-env (no physics) until the next real chain
 
 
@@ -63,6 +66,8 @@ class ChainEpisode(gym.Wrapper):
         subtask_steps: int | None = None,
         instruction_mode: str = "chain",
         exclude: Iterable[tuple[str, ...]] = frozenset(),
+        phrasing: str = "eval",
+        task_set: str = "all",
     ):
         super().__init__(env)
         if instruction_mode not in ("chain", "subtask"):
@@ -72,6 +77,10 @@ class ChainEpisode(gym.Wrapper):
         if self.subtask_steps < 1:
             raise ValueError(f"subtask_steps must be >= 1, got {self.subtask_steps}.")
         self.instruction_mode = instruction_mode
+        if phrasing not in ("eval", "train"):
+            raise ValueError(f"phrasing must be 'eval' (held out) or 'train', got {phrasing!r}.")
+        self.phrasing = phrasing
+        self.task_names = named_task_set(task_set)  # what a chain sampled from a seed draws from
         self.exclude = frozenset(tuple(c) for c in exclude)
         # lerobot-eval reads this (env.call("_max_episode_steps")) as the rollout's step cap.
         self._max_episode_steps = self.chain_length * self.subtask_steps
@@ -99,7 +108,9 @@ class ChainEpisode(gym.Wrapper):
             return obs, {**info, "idle": True}
         self._idle = False
         if chain is None:
-            state, tasks = sample_chain(np.random.default_rng(seed), self.chain_length, exclude=self.exclude)
+            state, tasks = sample_chain(
+                np.random.default_rng(seed), self.chain_length, exclude=self.exclude, tasks=self.task_names
+            )
         else:
             state, tasks, *rest = chain
             if rest and seed is None:
@@ -108,7 +119,12 @@ class ChainEpisode(gym.Wrapper):
         self.chain = (state, tasks)
         obs, info = self.env.reset(
             seed=seed,
-            options={"initial_state": state, "tasks": tasks, "instruction_mode": self.instruction_mode},
+            options={
+                "initial_state": state,
+                "tasks": tasks,
+                "instruction_mode": self.instruction_mode,
+                "phrasing": self.phrasing,
+            },
         )
         self._k, self._used = 0, 0
         self._expert, self._expert_k = None, -1
@@ -169,3 +185,71 @@ class ChainEpisode(gym.Wrapper):
         hold = np.zeros(ACTION_DIM, dtype=np.float32)
         hold[-1] = self.env.unwrapped.robot_obs()[-1]  # keep the gripper as it is
         return hold
+
+
+class ChainResults(gym.vector.VectorWrapper):
+    """CALVIN's figures for the chains a vector env of `ChainEpisode`s ran under lerobot-eval.
+
+    lerobot-eval reports success only at the whole chain (`pc_success`) and the mean of each episode's
+    summed reward; the env pays 1 per completed subtask, so an episode's summed reward is the number of
+    subtasks done (lerobot-eval's per-episode `sum_reward`, its `avg_sum_reward` the average length).
+    This wrapper keeps that count per chain, from each explicit reset to the chain's end, and logs
+    success at 1..chain_length and the average length when the env is closed (lerobot-eval closes
+    it right after its rollouts). The count covers every chain run: lerobot-eval's own figures use
+    its first `n_episodes`, the same chains when n_episodes is a multiple of eval.batch_size."""
+
+    def __init__(self, env: gym.vector.VectorEnv, chain_length: int, instruction_mode: str = ""):
+        super().__init__(env)
+        self.chain_length = int(chain_length)
+        self.instruction_mode = instruction_mode
+        self.subtasks_done: list[int] = []
+        self._live = np.zeros(self.num_envs, dtype=bool)
+        self._sum = np.zeros(self.num_envs)
+        self._reported = False
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._live[:] = True
+        self._sum[:] = 0.0
+        return obs, info
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        live = self._live.copy()
+        self._sum[live] += np.asarray(reward, dtype=np.float64)[live]
+        ended = live & np.asarray(terminated | truncated, dtype=bool)
+        self.subtasks_done += [int(round(self._sum[i])) for i in np.flatnonzero(ended)]
+        self._live &= ~ended
+        return obs, reward, terminated, truncated, info
+
+    # gymnasium's VectorWrapper does not forward these; lerobot-eval and our evaluator use them.
+    def call(self, name: str, *args, **kwargs):
+        return self.env.call(name, *args, **kwargs)
+
+    def get_attr(self, name: str):
+        return self.env.get_attr(name)
+
+    def set_attr(self, name: str, values):
+        return self.env.set_attr(name, values)
+
+    def results(self) -> dict[str, Any]:
+        """{"num_chains", "success_at" (fractions, k = 1..chain_length), "avg_len"}."""
+        done = np.asarray(self.subtasks_done)
+        n = len(done)
+        return {
+            "num_chains": n,
+            "success_at": [float(np.mean(done >= k)) if n else 0.0 for k in range(1, self.chain_length + 1)],
+            "avg_len": float(done.mean()) if n else 0.0,
+        }
+
+    def close(self, **kwargs):
+        if self.subtasks_done and not self._reported:
+            r = self.results()
+            rates = "  ".join(f"{k + 1}: {100 * v:.1f}%" for k, v in enumerate(r["success_at"]))
+            mode = f", {self.instruction_mode} instructions" if self.instruction_mode else ""
+            logger.info(
+                f"Playtable, CALVIN protocol ({r['num_chains']} chains{mode}): success at {rates}  "
+                f"average length {r['avg_len']:.3f}"
+            )
+            self._reported = True
+        return self.env.close(**kwargs)

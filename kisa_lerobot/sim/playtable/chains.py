@@ -8,10 +8,16 @@ outcomes, so the instruction is ambiguous and the task is not offered.
 Beyond `SymbolicState`'s start places, a block can be "grasped", "stacked_top" or
 "stacked_bottom" along a chain; the robot holds something iff some block is "grasped".
 
-Departures from CALVIN (all to keep the symbolic model true to the physical scene):
-- place_in_slider puts the block in the cabinet half the door leaves open (door right -> left
-  half), the half from which lift_*_block_slider can take it back; CALVIN's rule names the other
-  half, which contradicts its own lift rule. It also requires that half to be empty.
+place_in_slider follows CALVIN's rule: the block is recorded in the cabinet half *named by* the
+door's side (door right -> slider_right), with no check that the half is empty. Read against CALVIN's
+scene (calvin_table_D.urdf: the door's link spans 0..0.35 m of its joint along +x, the joint moves
+it to -x and starts at 0 for "right"; scaled 0.8, the door covers the right half at "right"), that
+half is the one the door *covers*: the block lands physically in the open half, in CALVIN as here,
+and CALVIN's lift_*_block_slider rule (door right -> the left half is reachable) agrees with the
+geometry. So a chain that places a block in the cabinet, moves the door and then lifts that block
+from the cabinet is valid for both but cannot be done in either; docs/calvin_conformance.md gives
+the numbers. We keep CALVIN's rule so that the valid chains, and hence the evaluation chains, are
+CALVIN's.
 
 Sampling. A chain of `length` tasks is drawn *uniformly among all valid chains* from its start
 state: CALVIN draws 5 distinct tasks uniformly and rejects invalid ones, which is the same
@@ -44,6 +50,7 @@ STACKED_TOP = "stacked_top"
 STACKED_BOTTOM = "stacked_bottom"
 SLIDER_HALVES = ("slider_left", "slider_right")
 MAX_REDRAWS = 10_000
+MIN_CHAIN_OVERLAP = 2  # a demo shares an evaluation chain when it starts with 2+ of its tasks, in order
 
 
 def grasped_block(state: SymbolicState) -> str | None:
@@ -97,9 +104,8 @@ def transitions(state: SymbolicState, task: str) -> list[SymbolicState]:
         if free and ok:
             out.append(_put(state, **{color: GRASPED}))
     elif task == "place_in_slider":
-        half = open_slider_half(state)
-        if held is not None and all(place(c) != half for c in BLOCKS):
-            out.append(_put(state, **{held: half}))
+        if held is not None:  # CALVIN's rule: the half named by the door's side (see the docstring)
+            out.append(_put(state, **{held: f"slider_{state.slider}"}))
     elif task == "place_in_drawer":
         if held is not None and state.drawer == "open":
             out.append(_put(state, **{held: "drawer"}))
@@ -299,6 +305,40 @@ def sample_chains(
     ]
 
 
-def chain_instruction(chain: Sequence[str]) -> str:
-    """The whole chain as one instruction: the tasks' instructions joined by ", then "."""
-    return ", then ".join(TASKS[t].instruction for t in chain)
+def chain_instruction(chain: Sequence[str], phrasing: str = "eval") -> str:
+    """The whole chain as one instruction: its tasks' instructions joined by ", then ", in the
+    held-out evaluation phrasings ("eval") or the first training ones ("train")."""
+    return join_instructions([TASKS[t].phrase(phrasing) for t in chain])
+
+
+def join_instructions(instructions: Sequence[str]) -> str:
+    """Subtask instructions as one chain instruction (what a demo's `task` holds)."""
+    return ", then ".join(instructions)
+
+
+def current_instruction(chain: Sequence[str], subtask: int, mode: str, phrasing: str = "eval") -> str:
+    """What evaluation tells the policy at subtask `subtask` of `chain`: the whole chain ("chain"
+    mode, the paper's general instruction) or that subtask's instruction ("subtask", CALVIN's)."""
+    if mode == "chain":
+        return chain_instruction(chain, phrasing)
+    if mode != "subtask":
+        raise ValueError(f"instruction_mode must be 'chain' or 'subtask', got {mode!r}.")
+    return TASKS[chain[min(subtask, len(chain) - 1)]].phrase(phrasing)
+
+
+def eval_chain_keys(chains: Iterable[tuple[SymbolicState, Sequence[str]]]) -> frozenset:
+    """(start state, task prefix) for every prefix of 2 or more tasks of each evaluation chain: what
+    no demo from that start state may begin with (`eval_chain_overlap`)."""
+    return frozenset(
+        (state, tuple(tasks[:k])) for state, tasks in chains for k in range(MIN_CHAIN_OVERLAP, len(tasks) + 1)
+    )
+
+
+def eval_chain_overlap(state: SymbolicState, tasks: Sequence[str], keys: frozenset) -> int:
+    """How many tasks a demo (start state, tasks) shares, from its start, with an evaluation chain
+    from the same start state: the longest prefix in `keys` (0 when it shares fewer than two; a
+    single task from a start state is no chain). A demo that contains a whole evaluation chain
+    scores its length, one that only begins like it scores less."""
+    return max(
+        (k for k in range(MIN_CHAIN_OVERLAP, len(tasks) + 1) if (state, tuple(tasks[:k])) in keys), default=0
+    )

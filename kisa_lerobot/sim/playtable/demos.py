@@ -46,6 +46,7 @@ VIDEO_CODECS = {
     "libsvtav1": {"vcodec": "libsvtav1", "preset": VIDEO_PRESET},
     "h264": {"vcodec": "h264", "preset": "ultrafast"},
 }
+PHRASING_STREAM = 7  # SeedSequence entropy of the episode's phrasing draws (beside its seed)
 STATS_SIDE = 32  # image stats of an episode use a pixel grid of at most ~32 px a side (see _video_stats)
 
 
@@ -78,6 +79,17 @@ class DemoConfig:
     max_attempts: int = 20  # redraws of one episode (new chain, same episode seed stream)
     # ordered task compositions (tuples of task names) no demo may contain as consecutive tasks
     exclude: list[list[str]] = field(default_factory=list)
+    eval_num_chains: int = 1000
+    eval_seed: int = 0
+    """The evaluation chains no demo may reproduce: chains.sample_chains(eval_num_chains, eval_seed, 5,
+    tasks of task_set), the list `python -m kisa_lerobot.sim.playtable.evaluation` (and the study with
+    the same count and seed) evaluates on. A demo from an evaluation chain's start state may not begin
+    with two or more of its tasks in order (chains.eval_chain_overlap). 0 chains: nothing excluded."""
+    eval_chains_file: str | None = None
+    """Instead, a saved evaluation list (study.rollout.save_chains' JSON) to exclude."""
+    allow_eval_chains: bool = False
+    """Keep demos that reproduce an evaluation chain; each episode then records its overlap
+    (meta/playtable_episodes.json "eval_overlap") and the generator reports how many overlap."""
     contact_sheet: bool = True
 
 
@@ -88,6 +100,8 @@ class EpisodeRecord:
     seed: int
     initial_state: SymbolicState
     tasks: list[str]
+    instructions: list[str]  # one training phrasing per task: the episode's `task` joins them
+    eval_overlap: int  # tasks shared from the start with an evaluation chain (chains.eval_chain_overlap)
     keyframes: list[int]  # frame index where each task was first reported done
     static: np.ndarray  # uint8 [T, H, W, 3]
     gripper: np.ndarray | None
@@ -104,6 +118,8 @@ class EpisodeRecord:
             "seed": self.seed,
             "initial_state": asdict(self.initial_state),
             "tasks": list(self.tasks),
+            "instructions": list(self.instructions),
+            "eval_overlap": self.eval_overlap,
             "keyframes": list(self.keyframes),
             "length": self.length,
         }
@@ -136,22 +152,67 @@ def _add_cpu(cpu: dict[str, float] | None, stage: str, t0: float) -> float:
     return t
 
 
-def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
-    """Run the experts through one sampled chain; raise DemoFailedError if any subtask fails.
-    With `env.unwrapped.stage_cpu` set to a dict, the CPU time of each stage accumulates there."""
-    from kisa_lerobot.sim.playtable.chains import sample_chain
-    from kisa_lerobot.sim.playtable.experts import make_expert
+def eval_chain_list(cfg: DemoConfig) -> list:
+    """The evaluation chains `cfg`'s demos must not reproduce (see DemoConfig.eval_num_chains)."""
+    from kisa_lerobot.sim.playtable.chains import sample_chains
     from kisa_lerobot.sim.playtable.tasks import task_set
 
-    rng = np.random.default_rng(seed)
+    if cfg.eval_chains_file:
+        from kisa_lerobot.study.rollout import load_chains
+
+        return load_chains(cfg.eval_chains_file)
+    if cfg.eval_num_chains <= 0:
+        return []
+    return sample_chains(cfg.eval_num_chains, cfg.eval_seed, 5, tasks=task_set(cfg.task_set))
+
+
+_EVAL_KEYS: dict[tuple, frozenset] = {}  # per process: sampling 1000 chains takes seconds
+
+
+def _eval_key(cfg: DemoConfig) -> tuple:
+    return (cfg.eval_num_chains, cfg.eval_seed, cfg.task_set, cfg.eval_chains_file)
+
+
+def eval_keys(cfg: DemoConfig) -> frozenset:
+    """chains.eval_chain_keys of `cfg`'s evaluation list, computed once per process."""
+    from kisa_lerobot.sim.playtable.chains import eval_chain_keys
+
+    key = _eval_key(cfg)
+    if key not in _EVAL_KEYS:
+        _EVAL_KEYS[key] = eval_chain_keys(eval_chain_list(cfg))
+    return _EVAL_KEYS[key]
+
+
+def draw_demo_chain(rng: np.random.Generator, cfg: DemoConfig) -> tuple[SymbolicState, list[str], int]:
+    """(start state, tasks, evaluation overlap) of one demo: a chain of min_tasks..max_tasks tasks of
+    the task set, redrawn while it contains an excluded composition or (unless allow_eval_chains)
+    begins like an evaluation chain from the same start state."""
+    from kisa_lerobot.sim.playtable.chains import eval_chain_overlap, sample_chain
+    from kisa_lerobot.sim.playtable.tasks import task_set
+
     exclude = frozenset(tuple(c) for c in cfg.exclude)
+    keys = eval_keys(cfg)
     length = int(rng.integers(cfg.min_tasks, cfg.max_tasks + 1))
     for _ in range(1000):
         state, tasks = sample_chain(rng, length=length, tasks=task_set(cfg.task_set))
-        if not _contains_excluded(tasks, exclude):
-            break
-    else:
-        raise DemoFailedError(f"could not draw a {length}-task chain avoiding the excluded compositions")
+        overlap = eval_chain_overlap(state, tasks, keys)
+        if not _contains_excluded(tasks, exclude) and (cfg.allow_eval_chains or not overlap):
+            return state, tasks, overlap
+    raise DemoFailedError(
+        f"could not draw a {length}-task chain avoiding the excluded compositions and evaluation chains"
+    )
+
+
+def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
+    """Run the experts through one sampled chain; raise DemoFailedError if any subtask fails.
+    With `env.unwrapped.stage_cpu` set to a dict, the CPU time of each stage accumulates there."""
+    from kisa_lerobot.sim.playtable.experts import make_expert
+    from kisa_lerobot.sim.playtable.tasks import draw_instructions
+
+    rng = np.random.default_rng(seed)
+    state, tasks, overlap = draw_demo_chain(rng, cfg)
+    # Phrasings from their own stream, so the experts' draws do not depend on the phrasing lists.
+    instructions = draw_instructions(tasks, np.random.default_rng([seed, PHRASING_STREAM]))
 
     base = env.unwrapped
     cpu = base.stage_cpu
@@ -191,6 +252,8 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
         seed=seed,
         initial_state=state,
         tasks=list(tasks),
+        instructions=instructions,
+        eval_overlap=overlap,
         keyframes=keyframes,
         static=np.stack(frames["static"]),
         gripper=np.stack(frames["gripper"]) if frames["gripper"] else None,
@@ -377,9 +440,9 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu:
 
 
 def _add_episode(ds, rec: EpisodeRecord, cpu: dict | None, clock: float) -> float:
-    from kisa_lerobot.sim.playtable.chains import chain_instruction
+    from kisa_lerobot.sim.playtable.chains import join_instructions
 
-    task = chain_instruction(rec.tasks)
+    task = join_instructions(rec.instructions)
     for t in range(rec.length):
         frame = {
             STATIC_KEY: rec.static[t],
@@ -396,11 +459,12 @@ def _add_episode(ds, rec: EpisodeRecord, cpu: dict | None, clock: float) -> floa
     return _add_cpu(cpu, "save_episode", clock)
 
 
-def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str]) -> dict:
+def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str, frozenset]) -> dict:
     """Generate and write one shard; returns {"path", "frames", "episodes", "cpu": {stage: seconds}}:
     the CPU time (all threads of this worker) of every stage, for benchmarks/bench_demos.py."""
     c0 = time.process_time()
-    cfg, split, shard, indices, path = job
+    cfg, split, shard, indices, path, keys = job
+    _EVAL_KEYS[_eval_key(cfg)] = keys  # computed once by the parent
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("LP_NUM_THREADS", "1")
     os.environ.setdefault("SVT_LOG", "2")  # SVT-AV1: warnings and errors only, not ~25 lines per video
@@ -449,9 +513,10 @@ def balanced_shard_size(counts: list[int], workers: int, cap: int = 10) -> int:
 
 
 def _shard_jobs(cfg: DemoConfig, split: str, num_episodes: int, work: Path) -> Iterator[tuple]:
+    keys = eval_keys(cfg)
     for shard, start in enumerate(range(0, num_episodes, cfg.shard_size)):
         indices = list(range(start, min(start + cfg.shard_size, num_episodes)))
-        yield (cfg, split, shard, indices, str(work / f"shard_{shard:05d}"))
+        yield (cfg, split, shard, indices, str(work / f"shard_{shard:05d}"), keys)
 
 
 def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], out: Path) -> Path:
@@ -509,7 +574,7 @@ def generate_split(
     work = out.parent / f".{out.name}.work" / "shards"
     work.mkdir(parents=True, exist_ok=True)
     jobs = list(_shard_jobs(cfg, split, num_episodes, work))
-    todo = [j for j in jobs if not Path(j[-1]).exists()]
+    todo = [j for j in jobs if not Path(j[4]).exists()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"playtable {split} shards", unit="shard")
     if todo:
         if cfg.workers > 1 and len(todo) > 1:
@@ -526,10 +591,29 @@ def generate_split(
                 bar.update()
     bar.close()
     c, w = time.process_time(), time.perf_counter()
-    merged = _merge_and_annotate(cfg, split, [Path(j[-1]) for j in jobs], out)
+    merged = _merge_and_annotate(cfg, split, [Path(j[4]) for j in jobs], out)
     if timings is not None:
         timings.append({"merge_annotate": {"cpu": time.process_time() - c, "wall": time.perf_counter() - w}})
+    if cfg.allow_eval_chains:
+        overlap = eval_overlap_report(merged)
+        tqdm.write(
+            f"playtable {split}: {overlap['overlapping']} of {overlap['episodes']} demos begin with 2+ tasks "
+            f"of an evaluation chain from its start state ({overlap['whole_chain']} contain a whole one); "
+            "allowed by allow_eval_chains"
+        )
     return merged
+
+
+def eval_overlap_report(dataset_dir: str | Path) -> dict[str, int]:
+    """How many of a generated split's demos reproduce an evaluation chain (the per-episode
+    "eval_overlap" of meta/playtable_episodes.json): {"episodes", "overlapping", "whole_chain"}."""
+    episodes = json.loads((Path(dataset_dir) / EPISODES_META_FILE).read_text(encoding="utf-8"))
+    overlaps = [int(e.get("eval_overlap", 0)) for e in episodes]
+    return {
+        "episodes": len(overlaps),
+        "overlapping": sum(k > 0 for k in overlaps),
+        "whole_chain": sum(k >= 5 for k in overlaps),
+    }
 
 
 def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[str, Path]:

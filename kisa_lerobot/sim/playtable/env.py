@@ -32,7 +32,9 @@ from kisa_lerobot.sim.playtable.state import (  # noqa: E402
     BLOCKS,
     BUTTON,
     DRAWER,
+    FIXTURE_PARTS,
     GREEN_LED,
+    GRIPPER,
     LIGHTBULB,
     ROBOT_OBS_DIM,
     SCENE_OBS_DIM,
@@ -168,6 +170,7 @@ class PlaytableEnv(gym.Env):
 
         self._tasks: list[str] = []
         self._instruction_mode = "chain"
+        self._phrasing = "eval"
         self._subtask_index = 0
         self._start_info: SceneInfo | None = None
         self._completed: list[tuple[str, int]] = []
@@ -244,7 +247,7 @@ class PlaytableEnv(gym.Env):
             ids[f"{c}_v"] = jv(f"{c}_block_joint")
             ids[f"{c}_geom"] = m.geom(f"{c}_block").id
         # Contact label per geom: -1 = not reported; else index into `labels`.
-        labels = ["table", "slider", "drawer", "gripper", *[f"{c}_block" for c in BLOCKS]]
+        labels = [*FIXTURE_PARTS, GRIPPER, *[f"{c}_block" for c in BLOCKS]]
         geom_label = -np.ones(m.ngeom, dtype=np.int64)
         for gname, lab in S.CONTACT_LABELS.items():
             geom_label[m.geom(gname).id] = labels.index(lab)
@@ -253,6 +256,7 @@ class PlaytableEnv(gym.Env):
         ids["labels"] = labels
         ids["geom_label"] = geom_label
         ids["block_geom_ids"] = {m.geom(f"{c}_block").id: c for c in BLOCKS}
+        ids["gripper_label"] = labels.index(GRIPPER)
         return ids
 
     def _close_renderers(self) -> None:
@@ -267,11 +271,17 @@ class PlaytableEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = set(options) - {"initial_state", "tasks", "instruction_mode", "max_episode_steps"}
+        unknown = set(options) - {
+            "initial_state",
+            "tasks",
+            "instruction_mode",
+            "phrasing",
+            "max_episode_steps",
+        }
         if unknown:
             raise ValueError(
                 f"Unknown reset options {sorted(unknown)}; use initial_state, tasks, instruction_mode, "
-                "max_episode_steps."
+                "phrasing, max_episode_steps."
             )
         rng = self.np_random
         block_geoms, app = S.sample_variation(self.variation, rng)
@@ -295,9 +305,12 @@ class PlaytableEnv(gym.Env):
         mode = options.get("instruction_mode", "chain")
         if mode not in ("chain", "subtask"):
             raise ValueError(f"instruction_mode must be 'chain' or 'subtask', got {mode!r}.")
+        phrasing = options.get("phrasing", "eval")
+        if phrasing not in ("eval", "train"):
+            raise ValueError(f"phrasing must be 'eval' (held out) or 'train', got {phrasing!r}.")
         if "max_episode_steps" in options:
             self.max_episode_steps = options["max_episode_steps"]
-        self._tasks, self._instruction_mode = tasks, mode
+        self._tasks, self._instruction_mode, self._phrasing = tasks, mode, phrasing
         self._subtask_index, self._completed, self._steps = 0, [], 0
         self._start_info = self.scene_info() if tasks else None
         self.symbolic_state = state
@@ -351,16 +364,13 @@ class PlaytableEnv(gym.Env):
 
     # ------------------------------------------------------------------ task tracking
     def task_description(self) -> str:
-        """What the policy is told: the whole chain ("chain" mode) or the current subtask ("subtask")."""
+        """What the policy is told: the whole chain ("chain" mode) or the current subtask ("subtask"),
+        in the held-out evaluation phrasings unless reset with phrasing="train"."""
         if not self._tasks:
             return ""
-        if self._instruction_mode == "chain":
-            from kisa_lerobot.sim.playtable.chains import chain_instruction
+        from kisa_lerobot.sim.playtable.chains import current_instruction
 
-            return chain_instruction(self._tasks)
-        from kisa_lerobot.sim.playtable.tasks import get_task
-
-        return get_task(self._tasks[min(self._subtask_index, len(self._tasks) - 1)]).instruction
+        return current_instruction(self._tasks, self._subtask_index, self._instruction_mode, self._phrasing)
 
     @property
     def subtask_index(self) -> int:
@@ -411,7 +421,6 @@ class PlaytableEnv(gym.Env):
         d, ids = self.data, self.ids
         for q, v, rng_, force in (
             (ids["slider"], ids["slider_v"], S.DOOR_RANGE, S.DOOR_SNAP_FORCE),
-            (ids["drawer"], ids["drawer_v"], S.DRAWER_RANGE, S.DRAWER_SNAP_FORCE),
             (ids["switch"], ids["switch_v"], S.SWITCH_RANGE, S.SWITCH_SNAP_FORCE),
         ):
             d.qfrc_applied[v] = force if d.qpos[q] > rng_ / 2 else -force
@@ -422,12 +431,7 @@ class PlaytableEnv(gym.Env):
             self._set_light_colors()
         elif not self._button_armed and depth < S.BUTTON_REARM_DEPTH:
             self._button_armed = True
-        sw = d.qpos[ids["switch"]]
-        bulb = self._bulb
-        if sw > S.SWITCH_ON:
-            bulb = True
-        elif sw < S.SWITCH_OFF:
-            bulb = False
+        bulb = bool(d.qpos[ids["switch"]] > S.SWITCH_FLIP)
         if bulb != self._bulb:
             self._bulb = bulb
             self._set_light_colors()
@@ -537,10 +541,12 @@ class PlaytableEnv(gym.Env):
             out[9 + 6 * i : 12 + 6 * i] = quat_to_euler(d.xquat[b])
         return out
 
-    def block_contacts(self) -> dict[str, frozenset[str]]:
-        """For each block, the labels touching it (surfaces, "gripper", other blocks), from MuJoCo contacts."""
+    def contacts(self) -> tuple[dict[str, frozenset[str]], frozenset[str]]:
+        """(per block, the labels touching it; the labels touching the gripper), from MuJoCo's
+        contacts. Labels: state.FIXTURE_PARTS, "gripper", "<color>_block"."""
         d, ids = self.data, self.ids
         out: dict[str, set[str]] = {c: set() for c in BLOCKS}
+        gripper: set[str] = set()
         n = d.ncon
         if n:
             g = d.contact.geom[:n]
@@ -548,17 +554,42 @@ class PlaytableEnv(gym.Env):
             lab = ids["geom_label"]
             labels = ids["labels"]
             bg = ids["block_geom_ids"]
+            grip = ids["gripper_label"]
             for (g1, g2), dd in zip(g, dist, strict=True):
                 if dd > 1e-3:
                     continue
                 for a, b in ((g1, g2), (g2, g1)):
-                    if a in bg and lab[b] >= 0:
+                    if lab[b] < 0:
+                        continue
+                    if a in bg:
                         out[bg[a]].add(labels[lab[b]])
-        return {c: frozenset(v) for c, v in out.items()}
+                    if lab[a] == grip and lab[b] != grip:
+                        gripper.add(labels[lab[b]])
+        return {c: frozenset(v) for c, v in out.items()}, frozenset(gripper)
+
+    def block_contacts(self) -> dict[str, frozenset[str]]:
+        """For each block, the labels touching it (fixture parts, "gripper", other blocks)."""
+        return self.contacts()[0]
+
+    def block_velocities(self) -> dict[str, np.ndarray]:
+        """Each block's linear and angular velocity in the world frame (6 numbers: m/s, rad/s), as
+        pybullet's getBaseVelocity reports them to CALVIN's stack / unstack rules."""
+        d, ids = self.data, self.ids
+        out = {}
+        for c in BLOCKS:
+            v = ids[f"{c}_v"]
+            rot = d.xmat[ids[f"{c}_body"]].reshape(3, 3)  # a free joint's angular velocity is local
+            out[c] = np.concatenate([d.qvel[v : v + 3], rot @ d.qvel[v + 3 : v + 6]])
+        return out
 
     def scene_info(self) -> SceneInfo:
+        blocks, gripper = self.contacts()
         return SceneInfo(
-            scene_obs=self.scene_obs(), robot_obs=self.robot_obs(), contacts=self.block_contacts()
+            scene_obs=self.scene_obs(),
+            robot_obs=self.robot_obs(),
+            contacts=blocks,
+            gripper_contacts=gripper,
+            block_velocities=self.block_velocities(),
         )
 
     def _render_static(self) -> np.ndarray:

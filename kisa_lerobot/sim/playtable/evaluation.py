@@ -40,7 +40,7 @@ from kisa_lerobot.sim.playtable.chain_policies import (
     RandomPolicy,
 )
 from kisa_lerobot.sim.playtable.chain_protocol import IDLE, ChainEpisode
-from kisa_lerobot.sim.playtable.chains import chain_instruction, sample_chains
+from kisa_lerobot.sim.playtable.chains import current_instruction, sample_chains
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, SymbolicState
 from kisa_lerobot.sim.playtable.tasks import TASKS
 
@@ -131,12 +131,16 @@ def make_chain_env(
     chain_length: int = 5,
     subtask_steps: int | None = None,
     instruction_mode: str = "subtask",
+    phrasing: str = "eval",
+    task_set: str = "all",
 ) -> ChainEpisode:
     """A `ChainEpisode`-wrapped Playtable env (module-level so worker processes can build it)."""
     import kisa_lerobot.sim.playtable.env  # noqa: F401  (registers Playtable-v0)
 
     env = gym.make("Playtable-v0", disable_env_checker=True, **(env_kwargs or {}))
-    return ChainEpisode(env, chain_length, subtask_steps, instruction_mode)
+    return ChainEpisode(
+        env, chain_length, subtask_steps, instruction_mode, phrasing=phrasing, task_set=task_set
+    )
 
 
 def make_vec_env(
@@ -146,9 +150,12 @@ def make_vec_env(
     chain_length: int = 5,
     subtask_steps: int | None = None,
     instruction_mode: str = "subtask",
+    phrasing: str = "eval",
 ) -> gym.vector.VectorEnv:
     """B chain envs stepped in lockstep; autoreset off (the evaluator resets each slot itself)."""
-    fn = functools.partial(make_chain_env, env_kwargs, chain_length, subtask_steps, instruction_mode)
+    fn = functools.partial(
+        make_chain_env, env_kwargs, chain_length, subtask_steps, instruction_mode, phrasing
+    )
     mode = gym.vector.AutoresetMode.DISABLED
     if use_async and num_envs > 1:
         return gym.vector.AsyncVectorEnv([fn] * num_envs, autoreset_mode=mode, context="forkserver")
@@ -179,6 +186,7 @@ def evaluate(
         )
     chain_length = lengths.pop()
     subtask_steps, mode = vec_env.get_attr("subtask_steps")[0], vec_env.get_attr("instruction_mode")[0]
+    phrasing = vec_env.get_attr("phrasing")[0]
     if isinstance(policy, ExpertPolicy) and policy.vec_env is None:
         policy.bind(vec_env)
 
@@ -216,11 +224,7 @@ def evaluate(
             if c is None:
                 instructions.append("")
             else:
-                tasks = chains[c][1]
-                k = min(slot_k[i], len(tasks) - 1)
-                instructions.append(
-                    chain_instruction(tasks) if mode == "chain" else TASKS[tasks[k]].instruction
-                )
+                instructions.append(current_instruction(chains[c][1], slot_k[i], mode, phrasing))
         actions = np.asarray(policy.act(obs, instructions), dtype=np.float32)
         if actions.shape != (b, ACTION_DIM):
             raise ValueError(
@@ -271,6 +275,7 @@ class EvalConfig:
     chain_length: int = 5
     seed: int = 0  # chains are sample_chains(num_chains, seed); chain i's env seed is seed + i
     instruction_mode: str = "subtask"  # "subtask" (CALVIN's) or "chain"
+    phrasing: str = "eval"  # "eval": held-out instructions no demo contains (CALVIN's); "train"
     num_envs: int = 2
     use_async: bool = True
     subtask_steps: int | None = None  # default: CALVIN's 360 steps at 30 Hz scaled to the env's rate
@@ -287,7 +292,13 @@ def run(cfg: EvalConfig) -> EvalResult:
     chains = sample_chains(cfg.num_chains, cfg.seed, cfg.chain_length)
     env_kwargs = {"static_size": cfg.static_size, "gripper_camera": cfg.gripper_camera, "render": cfg.render}
     vec = make_vec_env(
-        cfg.num_envs, cfg.use_async, env_kwargs, cfg.chain_length, cfg.subtask_steps, cfg.instruction_mode
+        cfg.num_envs,
+        cfg.use_async,
+        env_kwargs,
+        cfg.chain_length,
+        cfg.subtask_steps,
+        cfg.instruction_mode,
+        cfg.phrasing,
     )
     try:
         policy: ChainPolicy = ExpertPolicy(vec) if cfg.policy == "expert" else RandomPolicy(cfg.seed)

@@ -49,15 +49,18 @@ BUTTON_ON_DEPTH = 0.010  # pressing deeper than this toggles the LED ...
 BUTTON_REARM_DEPTH = 0.004  # ... once it came back above this (hysteresis)
 SWITCH_KNOB = np.array([0.37, 0.10, 0.024])  # knob centre at switch joint 0
 SWITCH_RANGE = 0.06
-SWITCH_ON = 0.035  # lightbulb turns on above this switch position ...
-SWITCH_OFF = 0.025  # ... and off below this one (hysteresis)
-# Bistable detents (like soft-close furniture and a toggle switch): past the middle of its travel a
-# fixture is pushed on to the nearer end by a constant force, so after any task it rests at an end and
-# the symbolic state (door left / right, drawer open / closed) describes the scene. The oracle's
-# thresholds (0.15 of the door's 0.3, 0.12 of the drawer's 0.2) lie past the middle.
+SWITCH_FLIP = (
+    SWITCH_RANGE / 2
+)  # lightbulb on above the middle of the switch's travel, off below (CALVIN's rule)
+# Bistable detents (like a toggle switch): past the middle of its travel the door and the switch are
+# pushed on to the nearer end by a constant force, so after any task they rest at an end. Each flips
+# exactly where its task completes (the door's 0.15 m of 0.3, the switch's middle, where CALVIN's
+# switch turns its light on), so the detent never finishes a task that was not done. The drawer has
+# none: like CALVIN's (a joint motor holding it with a 4 N force), it stays where it is released,
+# held by dry friction, so a drawer let go short of the oracle's 0.12 m stays unopened.
 DOOR_SNAP_FORCE = 3.0  # N
-DRAWER_SNAP_FORCE = 3.0  # N
 SWITCH_SNAP_FORCE = 0.4  # N
+DRAWER_FRICTION = 3.0  # N, dry friction (frictionloss) of the drawer's slide
 LED_POS = np.array([-0.465, -0.07, 0.02])
 BULB_POS = np.array([0.20, 0.27, 0.45])
 
@@ -280,7 +283,8 @@ def build_mjcf(
     <geom name="bulb" type="sphere" pos="{BULB_POS[0]} {BULB_POS[1]} {BULB_POS[2]}" size="0.03"
       rgba="{" ".join(map(str, BULB_OFF_RGBA))}" {vis}/>
     <body name="drawer">
-      <joint name="drawer_joint" type="slide" axis="0 -1 0" range="0 {DRAWER_RANGE}" damping="5"/>
+      <joint name="drawer_joint" type="slide" axis="0 -1 0" range="0 {DRAWER_RANGE}" damping="5"
+        frictionloss="{DRAWER_FRICTION}"/>
       {dr}
     </body>
     <body name="door">
@@ -333,15 +337,31 @@ def build_mjcf(
 """
 
 
-# Geoms whose contact with a block the oracle sees, by label (state.py's SURFACES, plus the gripper).
+# The contact label of every colliding geom (state.FIXTURE_PARTS, the gripper; blocks are labelled
+# by name): the parts of CALVIN's table body, link by link. The desk and the cabinet housing are
+# CALVIN's base_link ("table"), the shelf its plank_link ("slider"), then the drawer, the sliding
+# door, the button and the switch, each with its knob; palm and pads are the robot. Visual-only
+# geoms (contype 0) never touch anything. tests/sim/test_oracle_parity.py checks that no colliding
+# geom is missing.
 CONTACT_LABELS = {
     "desk": "table",
+    "cabinet_base": "table",
+    "cab_wall_l": "table",
+    "cab_wall_r": "table",
+    "cab_back": "table",
+    "cab_top": "table",
+    "button_base": "table",
     "shelf": "slider",
     "drawer_floor": "drawer",
     "drawer_front": "drawer",
     "drawer_back": "drawer",
     "drawer_side_l": "drawer",
     "drawer_side_r": "drawer",
+    "drawer_knob": "drawer",
+    "door": "door",
+    "door_knob": "door",
+    "button_cap": "button",
+    "switch_knob": "switch",
     "palm": "gripper",
     "pad_l": "gripper",
     "pad_r": "gripper",

@@ -1,7 +1,7 @@
 """The state layout shared by the Playtable scene, its task oracle and the datasets it writes.
 
-CALVIN's oracle only ever looks at the scene state, the robot state and which surfaces each block
-touches; fixing that contract here lets the physics, the oracle and the experts evolve separately.
+CALVIN's oracle only ever looks at the scene state, the robot state, what each block and the robot
+touch, and the blocks' velocities; fixing that contract here lets the physics, the oracle and the experts evolve separately.
 """
 
 from __future__ import annotations
@@ -30,32 +30,51 @@ ROBOT_OBS_DIM = 8
 
 ACTION_DIM = 7  # dpos (3), deuler (3), gripper (-1 close / 1 open), each in [-1, 1]
 
-# Names a block's contacts are reported with.
-SURFACES = ("table", "slider", "drawer")  # "slider" = the shelf inside the sliding-door cabinet
+# Names a block's contacts are reported with: one label per *link* of CALVIN's scene. CALVIN's
+# fixed table is one body whose links are the desk with the cabinet housing (base_link), the shelf
+# behind the sliding door (plank_link), the drawer, the sliding door, the button and the switch;
+# the robot is one body; each block is a body. Every colliding geom of the scene has one of these.
+SURFACES = ("table", "slider", "drawer")  # "table" = base_link, "slider" = the cabinet shelf
+FIXTURE_PARTS = (*SURFACES, "door", "button", "switch")  # the links of CALVIN's table body
 GRIPPER = "gripper"
+TABLE_BODY = "table"
 
 
 def block_geom_name(color: str) -> str:
     return f"{color}_block"
 
 
+def contact_body(label: str) -> str:
+    """The body a contact label belongs to (CALVIN compares body uids for most contact rules):
+    every fixture part -> the table, the gripper -> itself, a block -> itself."""
+    return TABLE_BODY if label in FIXTURE_PARTS else label
+
+
 @dataclass(frozen=True)
 class SceneInfo:
     """Everything the task oracle may look at, captured at one instant.
 
-    `contacts[color]` holds the names touching that block: any of SURFACES, GRIPPER, or another
-    block's name (e.g. "blue_block").
+    `contacts[color]` holds the labels touching that block (FIXTURE_PARTS, GRIPPER, or another
+    block's name, e.g. "blue_block"); `gripper_contacts` the labels touching the gripper (CALVIN's
+    robot contacts, which place_object reads); `block_velocities[color]` the block's linear (m/s)
+    and angular (rad/s) velocity in the world frame, 6 numbers (a block left out is at rest).
     """
 
     scene_obs: np.ndarray
     robot_obs: np.ndarray
     contacts: dict[str, frozenset[str]] = field(default_factory=dict)
+    gripper_contacts: frozenset[str] = frozenset()
+    block_velocities: dict[str, np.ndarray] = field(default_factory=dict)
 
     def block_pos(self, color: str) -> np.ndarray:
         return self.scene_obs[BLOCK_SLICES[color]][:3]
 
     def block_euler(self, color: str) -> np.ndarray:
         return self.scene_obs[BLOCK_SLICES[color]][3:]
+
+    def block_velocity(self, color: str) -> np.ndarray:
+        v = self.block_velocities.get(color)
+        return np.zeros(6) if v is None else np.asarray(v, dtype=np.float64)
 
 
 # Where a block can be in a symbolic (CALVIN-style) state. "slider_left" / "slider_right" are the

@@ -1,12 +1,20 @@
 """`--env.type=playtable`: the Playtable benchmark as a LeRobot env (lerobot-eval, lerobot-train's eval).
 
 Each lerobot-eval episode is one chain of `chain_length` tasks sampled from the episode's seed
-(`chains.sample_chain`, start state uniform over CALVIN's 192), run under CALVIN's protocol by
-`ChainEpisode`: every subtask has its own step budget, the chain stops at its first failure, and
-`info["is_success"]` is true only when the whole chain is done, so lerobot-eval's `pc_success` is
-CALVIN's success at `chain_length`. The task string is the whole chain's instruction
-(`instruction_mode="chain"`) or the current subtask's (`"subtask"`). For success at 1..5, average
-length and per-task rates use `python -m kisa_lerobot.sim.playtable.evaluation`.
+(`chains.sample_chain` over `task_set`, start state uniform over CALVIN's 192), run under CALVIN's
+protocol by `ChainEpisode`: every subtask has its own step budget, the chain stops at its first
+failure, the env pays a reward of 1 per subtask done and `info["is_success"]` is true only when the
+whole chain is done. So lerobot-eval's `pc_success` is success at `chain_length`, its per-episode
+`sum_reward` the subtasks done and `avg_sum_reward` the average length; when the env closes it also
+logs success at 1..chain_length (`ChainResults`).
+
+Instructions (`instruction_mode`): "subtask" is CALVIN's protocol, each subtask's own instruction
+in turn; "chain" gives the whole chain's instruction once (the paper's general instruction). Both
+speak the held-out evaluation phrasings no demo contains (`phrasing="eval"`). lerobot-eval resets a
+policy only when an episode starts; LCBC and LISA restart a slot's history whenever its instruction
+changes, which in subtask mode is at each subtask (CALVIN's `model.reset()`), while a policy that
+keeps state without watching the instruction (ACT's action queue, for one) carries it across
+subtasks. `python -m kisa_lerobot.sim.playtable.evaluation` resets any policy per subtask.
 
 Observations map to LeRobot keys as every dataset written by the demo generator names them:
 pixels/static -> observation.images.static, pixels/gripper -> observation.images.gripper,
@@ -36,6 +44,8 @@ class PlaytableEnvConfig(EnvConfig):
     fps: int = PLAYTABLE_CONTROL_HZ
     chain_length: int = 5
     instruction_mode: str = "chain"  # "chain": the whole chain's instruction; "subtask": CALVIN's
+    phrasing: str = "eval"  # "eval": held-out phrasings no demo contains (CALVIN's); "train"
+    task_set: str = "all"  # the tasks the chains draw from (kisa_lerobot.sim.playtable.tasks.TASK_SETS)
     subtask_steps: int | None = None  # None: CALVIN's 360 steps at 30 Hz scaled to `fps` (180)
     static_size: int = 128
     gripper_camera: bool = True
@@ -47,6 +57,8 @@ class PlaytableEnvConfig(EnvConfig):
             raise ValueError(
                 f"env.instruction_mode must be 'chain' or 'subtask', got {self.instruction_mode!r}."
             )
+        if self.phrasing not in ("eval", "train"):
+            raise ValueError(f"env.phrasing must be 'eval' (held out) or 'train', got {self.phrasing!r}.")
         if self.chain_length < 1:
             raise ValueError(f"env.chain_length must be >= 1, got {self.chain_length}.")
         s = self.static_size
@@ -76,8 +88,10 @@ class PlaytableEnvConfig(EnvConfig):
     ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
         from lerobot.envs.utils import freeze_after_episode_end
 
+        from kisa_lerobot.sim.playtable.chain_protocol import ChainResults
         from kisa_lerobot.sim.playtable.env import CONTROL_HZ
         from kisa_lerobot.sim.playtable.evaluation import make_chain_env
+        from kisa_lerobot.sim.playtable.tasks import task_set
 
         if self.fps != CONTROL_HZ:
             raise ValueError(
@@ -85,9 +99,16 @@ class PlaytableEnvConfig(EnvConfig):
             )
         if self.task != "Playtable-v0":
             raise ValueError(f"env.task must be 'Playtable-v0' (the only Playtable env), got {self.task!r}.")
+        task_set(self.task_set)  # an unknown name fails here, naming the known sets
         fn = freeze_after_episode_end(
             functools.partial(
-                make_chain_env, self.gym_kwargs, self.chain_length, self.subtask_steps, self.instruction_mode
+                make_chain_env,
+                self.gym_kwargs,
+                self.chain_length,
+                self.subtask_steps,
+                self.instruction_mode,
+                self.phrasing,
+                self.task_set,
             )
         )
         mode = gym.vector.AutoresetMode.SAME_STEP
@@ -95,4 +116,4 @@ class PlaytableEnvConfig(EnvConfig):
             vec = gym.vector.AsyncVectorEnv([fn] * n_envs, autoreset_mode=mode, context="forkserver")
         else:
             vec = gym.vector.SyncVectorEnv([fn] * n_envs, autoreset_mode=mode)
-        return {self.type: {0: vec}}
+        return {self.type: {0: ChainResults(vec, self.chain_length, self.instruction_mode)}}
