@@ -16,6 +16,7 @@ from typing import Any
 from kisa_lerobot.cli import ConfigError
 
 ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
+INSTRUCTION_MODES = ("subtask", "chain")  # CALVIN's protocol first: the study's headline mode
 
 BASE: dict[str, Any] = dict(
     labelled_episodes=48,
@@ -120,8 +121,11 @@ class StudyConfig:
     seed: int = 0
     """Base seed: demos, KISA, the weak annotator; policy seeds are 0..policy_seeds-1."""
     methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
-    instruction_mode: str = "chain"
-    """chain (the chain's instruction once, as the demos are labelled) or subtask (CALVIN's original)."""
+    instruction_modes: list[str] = field(default_factory=lambda: list(INSTRUCTION_MODES))
+    """How evaluation instructs the policies; every checkpoint is evaluated in each mode, side by side:
+    subtask (CALVIN's protocol: each subtask's instruction in turn, the policy reset at each) and chain
+    (the whole chain's instruction once: the paper's "general instruction", as the demos are labelled).
+    Both in the held-out phrasings no demo contains."""
     eval_seed: int = 1000
     device: str = "auto"
     """auto = CUDA when available (KISA and lerobot-train), else CPU; evaluation runs on CPU."""
@@ -224,8 +228,11 @@ def resolve(cfg: StudyConfig) -> Resolved:
     unknown = [m for m in cfg.methods if m not in ALL_METHODS]
     if unknown or not cfg.methods:
         raise ConfigError(f"--methods must be a non-empty subset of {ALL_METHODS}, got {cfg.methods}.")
-    if cfg.instruction_mode not in ("chain", "subtask"):
-        raise ConfigError(f"--instruction_mode must be chain or subtask, got {cfg.instruction_mode!r}.")
+    modes = cfg.instruction_modes
+    if not modes or any(m not in INSTRUCTION_MODES for m in modes) or len(set(modes)) != len(modes):
+        raise ConfigError(
+            f"--instruction_modes must be distinct values of {list(INSTRUCTION_MODES)}, got {modes}."
+        )
     preset = {**BASE, **PRESETS[cfg.preset]}
     values = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
     for k, v in preset.items():

@@ -11,8 +11,9 @@ finished stages and refuses to mix configs:
   c. policy_data/{ground_truth,kisa,weak}: state-only copies of the policy demos whose skill
      columns come from the oracle, KISA and the weak annotator (``kisa_lerobot.study.policy_data``);
   d. policies/<method>/seed<k>: LCBC, LISA (vq), LISA+weak, LISA+KISA, LISA+GT with ``lerobot-train``;
-  e. eval/<method>/seed<k>: all on the same chains and env seeds, CALVIN protocol (5-chains);
-  f. results: results.md (Table-4 style, mean ± std over seeds), results.csv, results.png.
+  e. eval/<mode>/<method>/seed<k>: all on the same chains and env seeds, CALVIN protocol (5-chains),
+     in each instruction mode: subtask (CALVIN's) and chain (the paper's general instruction);
+  f. results: results.md (Table-4 style per mode, mean ± std over seeds), results.csv, results.png.
 
 How the small presets train, and why (figures in docs/results.md): policies read state-only copies
 of the demos (no cameras, no language rows) through LeRobot's map-style dataset, whose sampler draws
@@ -60,6 +61,8 @@ def demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test: 
         shard_size=balanced_shard_size([train, test], max(1, r.demo_workers)),
         workers=r.demo_workers,
         contact_sheet=True,
+        eval_num_chains=r.eval_chains,  # no demo reproduces one of the study's evaluation chains
+        eval_seed=r.eval_seed,
     )
 
 
@@ -232,29 +235,33 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
 
 
 def stage_eval(r: Resolved, root: Path, chains_path: Path, ckpts: dict[str, dict[int, Path]]) -> dict:
-    """e. Every checkpoint on the same chains and env seeds, in one vector env."""
+    """e. Every checkpoint on the same chains and env seeds, in each instruction mode, one vector env
+    per mode: ``{mode: {method: {seed: result.json}}}``."""
     from kisa_lerobot.study.rollout import evaluate_checkpoint, load_chains, make_rollout_env
 
     chains = load_chains(chains_path)
-    todo, files = [], {m: {} for m in ckpts}
-    for m, per_seed in ckpts.items():
-        for seed, ckpt in per_seed.items():
-            d = root / "eval" / m / f"seed{seed}"
-            conf = {
-                "checkpoint": str(ckpt),
-                "chains": str(chains_path),
-                "num_chains": len(chains),
-                "env_seed": r.eval_seed,
-                "instruction_mode": r.instruction_mode,
-            }
-            stage = Stage(f"eval/{m}/seed{seed}", d, conf)
-            files[m][seed] = d / "result.json"
-            if stage.is_done():
-                print(f"[skip] {stage.name}: done")
-            else:
-                todo.append((stage, ckpt, files[m][seed]))
-    if todo:
-        vec = make_rollout_env(min(r.eval_envs, len(chains)), 5, r.instruction_mode)
+    files: dict[str, dict] = {}
+    for mode in r.instruction_modes:
+        todo, files[mode] = [], {m: {} for m in ckpts}
+        for m, per_seed in ckpts.items():
+            for seed, ckpt in per_seed.items():
+                d = root / "eval" / mode / m / f"seed{seed}"
+                conf = {
+                    "checkpoint": str(ckpt),
+                    "chains": str(chains_path),
+                    "num_chains": len(chains),
+                    "env_seed": r.eval_seed,
+                    "instruction_mode": mode,
+                }
+                stage = Stage(f"eval/{mode}/{m}/seed{seed}", d, conf)
+                files[mode][m][seed] = d / "result.json"
+                if stage.is_done():
+                    print(f"[skip] {stage.name}: done")
+                else:
+                    todo.append((stage, ckpt, files[mode][m][seed]))
+        if not todo:
+            continue
+        vec = make_rollout_env(min(r.eval_envs, len(chains)), 5, mode)
         try:
             for stage, ckpt, path in todo:
                 print(f"[run ] {stage.name}")
@@ -268,6 +275,12 @@ def stage_eval(r: Resolved, root: Path, chains_path: Path, ckpts: dict[str, dict
     return files
 
 
+MODE_TITLES = {
+    "subtask": "CALVIN's protocol: each subtask's instruction in turn (subtask mode)",
+    "chain": "The paper's general instruction: the whole chain's instruction once (chain mode)",
+}
+
+
 def _sha256(path: Path) -> str:
     import hashlib
 
@@ -275,18 +288,24 @@ def _sha256(path: Path) -> str:
 
 
 def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str, Path]:
-    """f. Table-4-style markdown + CSV and a bar plot (rebuilt whenever its inputs change)."""
+    """f. Table-4-style markdown (one table per instruction mode), CSV and a bar plot, rebuilt whenever
+    their inputs change."""
     from kisa_lerobot.study.policy_training import METHOD_LABELS
     from kisa_lerobot.study.results import bar_plot, markdown_table, summarise_methods, write_csv
 
     d = root / "results"
-    conf = {"eval_files": {m: {str(s): [str(p), _sha256(p)] for s, p in v.items()} for m, v in files.items()}}
+    conf = {
+        "eval_files": {
+            mode: {m: {str(s): [str(p), _sha256(p)] for s, p in v.items()} for m, v in per_mode.items()}
+            for mode, per_mode in files.items()
+        }
+    }
 
     def work():
         labels = dict(METHOD_LABELS)
         if r.align_to_task:
             labels["lisa_weak"] = "LISA+weak (FT-, aligned)"
-        summaries = summarise_methods(files, labels)
+        groups = {mode: summarise_methods(per_mode, labels) for mode, per_mode in files.items()}
         quality = {k: v.get("quality") for k, v in data.items() if v.get("quality")}
         if data.get("kisa", {}).get("quality_instruction_only"):
             quality["instruction order + durations only, no vision"] = data["kisa"][
@@ -294,9 +313,10 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
             ]
         notes = [
             f"preset `{r.preset}`: {r.policy_episodes} policy demos, {r.labelled_episodes} labelled demos for KISA, "
-            f"{r.policy_steps} lerobot-train steps x batch {r.policy_batch_size}, {r.eval_chains} chains of 5 "
-            f"({r.instruction_mode} instructions), env seed {r.eval_seed}; mean ± sample std over "
-            f"{r.policy_seeds} policy seed(s).",
+            f"{r.policy_steps} lerobot-train steps x batch {r.policy_batch_size}, {r.eval_chains} chains of 5, "
+            f"env seed {r.eval_seed}; mean ± sample std over {r.policy_seeds} policy seed(s).",
+            "Evaluation speaks held-out phrasings that no demo contains; no demo begins like an evaluation "
+            "chain from its start state (docs/calvin_conformance.md).",
         ]
         if r.align_to_task:
             notes.append(
@@ -308,11 +328,13 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
                 f"annotation quality of `{k}` on the policy demos: F1@100 {q.get('f1_100', float('nan')):.3f}, "
                 f"number error {q.get('number_error', float('nan')):.2f}, top-1 {q.get('top1', float('nan')):.3f}"
             )
-        text = markdown_table(summaries, "Playtable, CALVIN protocol (Table 4 style)", notes)
+        tables = [markdown_table(groups[mode], MODE_TITLES[mode]) for mode in groups]
+        text = "## Playtable, CALVIN protocol (Table 4 style)\n\n" + "\n".join(tables)
+        text += "\n" + "\n".join(f"- {n}" for n in notes) + "\n"
         d.mkdir(parents=True, exist_ok=True)
         (d / "results.md").write_text(text, encoding="utf-8")
-        write_csv(summaries, d / "results.csv")
-        bar_plot(summaries, d / "results.png")
+        write_csv(groups, d / "results.csv")
+        bar_plot(groups, d / "results.png")
         print(text)
         return {"md": str(d / "results.md"), "csv": str(d / "results.csv"), "png": str(d / "results.png")}
 

@@ -1,5 +1,5 @@
 """The Table-4-style summary: success at 1..5 chained instructions and average length, mean ± std
-over policy seeds, as markdown, CSV and a bar plot.
+over policy seeds, as markdown, CSV and a bar plot, per instruction mode.
 
 Inputs are per-(method, seed) evaluation JSONs written by ``EvalResult.to_json`` (all on the same
 chains and env seeds), so the table can be rebuilt from disk at any time.
@@ -83,32 +83,62 @@ def markdown_table(summaries: Sequence[MethodSummary], title: str = "", notes: S
     return "\n".join(lines) + "\n"
 
 
-def write_csv(summaries: Sequence[MethodSummary], path: str | Path) -> Path:
+def write_csv(groups: Mapping[str, Sequence[MethodSummary]], path: str | Path) -> Path:
+    """One row per (instruction mode, method): `groups[mode]` = that mode's summaries."""
     path = Path(path)
     with path.open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(["method", "label", "num_seeds", *[f"{c}_{k}" for c in COLUMNS for k in ("mean", "std")]])
-        for s in summaries:
-            w.writerow(
-                [
-                    s.method,
-                    s.label,
-                    len(s.seeds),
-                    *[f"{x:.4f}" for c in COLUMNS for x in (s.mean(c), s.std(c))],
-                ]
-            )
+        w.writerow(
+            [
+                "instruction_mode",
+                "method",
+                "label",
+                "num_seeds",
+                *[f"{c}_{k}" for c in COLUMNS for k in ("mean", "std")],
+            ]
+        )
+        for mode, summaries in groups.items():
+            for s in summaries:
+                w.writerow(
+                    [
+                        mode,
+                        s.method,
+                        s.label,
+                        len(s.seeds),
+                        *[f"{x:.4f}" for c in COLUMNS for x in (s.mean(c), s.std(c))],
+                    ]
+                )
     return path
 
 
-def bar_plot(summaries: Sequence[MethodSummary], path: str | Path, title: str = "") -> Path:
-    """Left: success rate at 1..5 per method (mean, std error bars); right: average length."""
+def bar_plot(groups: Mapping[str, Sequence[MethodSummary]], path: str | Path, title: str = "") -> Path:
+    """One row of panels per instruction mode (`groups[mode]` = its summaries): success rate at 1..5
+    per method (mean, std error bars) on the left, average length on the right."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     path = Path(path)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 1.3]})
+    rows = len(groups)
+    fig, axes = plt.subplots(
+        rows, 2, figsize=(12, 4.2 * rows), gridspec_kw={"width_ratios": [3, 1.3]}, squeeze=False
+    )
+    for (mode, summaries), (ax1, ax2) in zip(groups.items(), axes, strict=True):
+        _bars(summaries, ax1, ax2, mode)
+    every = [s for summaries in groups.values() for s in summaries]
+    seeds = "/".join(str(k) for k in sorted({len(s.seeds) for s in every}))
+    fig.suptitle(title or f"Playtable, CALVIN protocol: mean ± std over {seeds} policy seed(s)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _bars(summaries: Sequence[MethodSummary], ax1, ax2, mode: str) -> None:
+    import matplotlib.pyplot as plt
+
     n = len(summaries)
     width = 0.8 / max(n, 1)
     x = np.arange(5)
@@ -122,6 +152,7 @@ def bar_plot(summaries: Sequence[MethodSummary], path: str | Path, title: str = 
     ax1.set_xticks(x, [f"{k}" for k in range(1, 6)])
     ax1.set_xlabel("tasks completed in a row (chain of 5)")
     ax1.set_ylabel("success rate (%)")
+    ax1.set_title(f"{mode} instructions", fontsize=10)
     ax1.set_ylim(0, 100)
     ax1.legend(fontsize=8, loc="upper right")
     ax1.grid(axis="y", alpha=0.3)
@@ -149,10 +180,3 @@ def bar_plot(summaries: Sequence[MethodSummary], path: str | Path, title: str = 
             ha="center",
             fontsize=8,
         )
-    seeds = "/".join(str(k) for k in sorted({len(s.seeds) for s in summaries}))
-    fig.suptitle(title or f"Playtable, CALVIN protocol: mean ± std over {seeds} policy seed(s)")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

@@ -19,9 +19,11 @@ UNSEEN_CHAINS = ((0, 2), (2, 0), (1, 3), (3, 1), (1, 0), (0, 3))
 
 def test_split_clauses_recovers_the_tasks_of_a_playtable_chain():
     for name, task in TASKS.items():  # no task instruction is itself split
-        assert split_clauses(task.instruction) == [task.instruction.rstrip(".")], name
+        for text in (*task.instructions, *task.eval_instructions):
+            assert split_clauses(text) == [text.rstrip(".")], name
     chain = ["open_drawer", "turn_on_led", "move_slider_left", "lift_red_block_table", "stack_block"]
-    assert split_clauses(chain_instruction(chain)) == [TASKS[t].instruction for t in chain]
+    for phrasing in ("eval", "train"):
+        assert split_clauses(chain_instruction(chain, phrasing)) == [TASKS[t].phrase(phrasing) for t in chain]
     assert split_clauses("Open the drawer. Then press the button; lift it.") == [
         "Open the drawer",
         "press the button",

@@ -101,7 +101,7 @@ def test_expert_oracle_succeeds_on_async_workers():
     assert r.success_at[0] >= 0.75 and r.success_at[-1] > 0.0, r.summary()
     # Subtask mode: the policy hears each subtask's instruction in turn and is reset at each one.
     told = {s for step in rec.instructions for s in step}
-    assert told <= {TASKS[t].instruction for _, ch in chains for t in ch} | {""}
+    assert told <= {TASKS[t].eval_instructions[0] for _, ch in chains for t in ch} | {""}
     assert sum(len(x) for x in rec.resets) == len(chains) + sum(min(c.subtasks_done, 4) for c in r.chains)
 
 

@@ -11,6 +11,7 @@ from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
 from kisa_lerobot.model.chain_alignment import parse_chain
 
 METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
+MODES = ["subtask", "chain"]
 
 
 def _stage_dirs(root):
@@ -23,8 +24,10 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
     md = (res / "results.md").read_text()
     for label in ("LCBC", "LISA+weak", "LISA+KISA", "LISA+GT"):
         assert f"| {label}" in md
+    for title in ("(subtask mode)", "(chain mode)"):  # both instruction modes, side by side
+        assert title in md
     rows = list(csv.DictReader((res / "results.csv").open()))
-    assert [r["method"] for r in rows] == METHODS
+    assert [(r["instruction_mode"], r["method"]) for r in rows] == [(m, x) for m in MODES for x in METHODS]
     for r in rows:
         assert 0.0 <= float(r["avg_len_mean"]) <= 5.0 and int(r["num_seeds"]) == 1
         srs = [float(r[f"sr{k}_mean"]) for k in range(1, 6)]
@@ -35,7 +38,8 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
     stages = {str(d.relative_to(root)) for d in _stage_dirs(root)}
     expected = {"demos/labelled", "demos/policy", "eval_chains", "kisa", "results"}
     expected |= {f"policy_data/{v}" for v in ("ground_truth", "kisa", "weak")}
-    expected |= {f"{s}/{m}/seed0" for s in ("policies", "eval") for m in METHODS}
+    expected |= {f"policies/{m}/seed0" for m in METHODS}
+    expected |= {f"eval/{mode}/{m}/seed0" for mode in MODES for m in METHODS}
     assert stages == expected
     for d in _stage_dirs(root):
         doc = json.loads((d / "stage_config.json").read_text())
@@ -71,10 +75,18 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
             assert [s.skill for s in ann.segments] == order, (variant, e)
     assert "instruction order + durations only, no vision" in md
 
-    # all evaluations on the same chains and env seeds
-    evals = [json.loads((root / "eval" / m / "seed0" / "result.json").read_text()) for m in METHODS]
+    # all evaluations on the same chains and env seeds, in both modes
+    evals = [
+        json.loads((root / "eval" / mode / m / "seed0" / "result.json").read_text())
+        for mode in MODES
+        for m in METHODS
+    ]
     assert {json.dumps([(c["tasks"], c["seed"]) for c in e["chains"]]) for e in evals}.__len__() == 1
     assert all(e["num_chains"] == 2 and len(e["success_at"]) == 5 for e in evals)
+    assert [e["instruction_mode"] for e in evals] == [mode for mode in MODES for _ in METHODS]
+    # the demos exclude the study's evaluation chains (their own list: eval_chains, eval_seed)
+    demo_cfg = json.loads((root / "demos/policy/stage_config.json").read_text())["config"]
+    assert (demo_cfg["eval_num_chains"], demo_cfg["eval_seed"]) == (2, 1000)
 
 
 def test_second_run_skips_every_stage(study_run):

@@ -20,7 +20,7 @@ def test_rollout_reproduces_the_recipe_evaluation(study_run):
     """Same checkpoint, chains and env seed, but a different vector env (1 in-process env instead of
     2 worker processes): the per-chain outcomes must be identical."""
     root, _ = study_run
-    recorded = json.loads((root / "eval/lisa_kisa/seed0/result.json").read_text())
+    recorded = json.loads((root / "eval/chain/lisa_kisa/seed0/result.json").read_text())
     chains = load_chains(root / "eval_chains/chains.json")
     res = rollout_checkpoint(
         root / "policies/lisa_kisa/seed0/train",

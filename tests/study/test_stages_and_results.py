@@ -61,9 +61,16 @@ def test_table_mean_std_over_seeds_csv_and_plot(tmp_path):
     md = markdown_table(summaries, "t", ["note"])
     kisa = summaries[1]
     assert f"| LISA+KISA | 3 | {kisa.mean('sr1'):.1f} ± {kisa.std('sr1'):.1f}%" in md and "- note" in md
-    rows = list(csv.DictReader(write_csv(summaries, tmp_path / "t.csv").open()))
+    rows = list(
+        csv.DictReader(write_csv({"subtask": summaries, "chain": summaries[:1]}, tmp_path / "t.csv").open())
+    )
+    assert [(r["instruction_mode"], r["method"]) for r in rows] == [
+        ("subtask", "lcbc"),
+        ("subtask", "lisa_kisa"),
+        ("chain", "lcbc"),
+    ]
     assert float(rows[1]["avg_len_mean"]) == pytest.approx(kisa.mean("avg_len"), abs=1e-4)
-    png = bar_plot(summaries, tmp_path / "t.png").read_bytes()
+    png = bar_plot({"subtask": summaries, "chain": summaries}, tmp_path / "t.png").read_bytes()
     assert png[:4] == b"\x89PNG"
 
 

@@ -130,7 +130,7 @@ def check_tasks(windows: list[Window], source: Path) -> None:
 def episode_task(episode: CalvinEpisode) -> str:
     from kisa_lerobot.sim.playtable.chains import chain_instruction
 
-    return chain_instruction([w.task for w in episode.windows])
+    return chain_instruction([w.task for w in episode.windows], "train")
 
 
 def _episodes_from_json(doc: list[dict]) -> list[CalvinEpisode]:
