@@ -18,7 +18,7 @@ from kisa_lerobot.sim.playtable.state import (
     SCENE_OBS_DIM,
     SymbolicState,
 )
-from kisa_lerobot.sim.playtable.tasks import completed_tasks
+from kisa_lerobot.sim.playtable.tasks import TASKS, completed_tasks
 
 START = SymbolicState(
     led=False,
@@ -177,9 +177,10 @@ def test_led_and_bulb_colour_change_when_toggled(camera_env, rng):
 def test_task_description_modes(physics_env):
     tasks = ["open_drawer", "turn_on_led"]
     physics_env.reset(seed=0, options={"initial_state": START, "tasks": tasks, "instruction_mode": "subtask"})
-    assert physics_env.task_description() == "open the drawer"
+    held_out = [TASKS[t].eval_instructions[0] for t in tasks]  # evaluation's phrasings, never a demo's
+    assert physics_env.task_description() == held_out[0]
     physics_env.reset(seed=0, options={"initial_state": START, "tasks": tasks, "instruction_mode": "chain"})
-    assert physics_env.task_description() == "open the drawer, then turn on the green led"
+    assert physics_env.task_description() == f"{held_out[0]}, then {held_out[1]}"
     with pytest.raises(ValueError, match="instruction_mode"):
         physics_env.reset(seed=0, options={"instruction_mode": "both"})
     with pytest.raises(KeyError, match="open_the_drawer"):
