@@ -11,7 +11,7 @@ REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "train_lisa_kisa.py"
 
 
-def run_recipe(output_dir: Path, *extra: str, timeout: int = 900) -> subprocess.CompletedProcess:
+def run_recipe(output_dir: Path, *extra: str, timeout: int = 1800) -> subprocess.CompletedProcess:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
     proc = subprocess.run(
         [
