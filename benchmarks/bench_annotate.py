@@ -8,6 +8,14 @@
    ratio (temporal + peaks + write) / encoder (target <= 10 %).
 2. Runs the streamed part (decode -> encode -> module -> keyframes) over the first n episodes for
    several n, each in a fresh process, and prints its peak RSS: flat in n means the annotator streams.
+3. ``--workers_axis=1,2``: the sharded annotation (``kisa-annotate --executor=local --workers=W``)
+   with each W, through datatrove's LocalPipelineExecutor (its default start method, forkserver):
+   episodes/s, the merge step's share of the time, and every rank's CPU seconds (start-up = imports,
+   checkpoint, dataset, encoder; then annotation), with ``--threads`` split between the workers.
+   On a machine shared with other jobs the wall times drift; the CPU figures and the CPU-bound rate
+   (episodes / (slowest rank's CPU + the merge's CPU), i.e. one core per rank) do not. Compare
+   worker counts at the same threads per process (``--threads=1``): on a busy host more threads
+   per process cost CPU time of their own.
 
 Without ``--checkpoint`` a checkpoint with the default sizes and *untrained* weights is built (timing
 does not depend on the weights; the text embeddings are real MiniLM embeddings of the library).
@@ -97,6 +105,8 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--workers", type=int, default=2, help="demo-generation processes")
     p.add_argument("--rss_counts", default="", help="comma-separated episode counts (default: N/10, N/3, N)")
+    p.add_argument("--workers_axis", default="1,2", help="local datatrove workers to time ('' = skip)")
+    p.add_argument("--skip_phases", action="store_true", help="skip sections 1 and 2 (phases, RSS)")
     p.add_argument("--child_n", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child_n is not None:
@@ -126,6 +136,10 @@ def main() -> None:
 
     ds = open_dataset(None, root=args.dataset_root)
     n_eps, n_frames = int(ds.meta.total_episodes), int(ds.meta.total_frames)
+    if args.skip_phases:
+        bench_workers(args, work, n_eps, n_frames)
+        print(f"\nwork dir: {work}")
+        return
     annotator = KisaAnnotator.from_pretrained(args.checkpoint, device="cpu")
     _ = annotator.vision_encoder
     times = PhaseTimes()
@@ -171,7 +185,69 @@ def main() -> None:
             f"  {doc['n']:5d} episodes ({doc['frames']:6d} frames): peak RSS {doc['peak_rss_mb']:7.0f} MB "
             f"(after loading: {doc['rss_before_mb']:.0f} MB)"
         )
+    bench_workers(args, work, n_eps, n_frames)
     print(f"\nwork dir: {work}")
+
+
+def bench_workers(args, work: Path, n_eps: int, n_frames: int) -> None:
+    """Section 3: the sharded annotation with each worker count of ``--workers_axis``."""
+    import shutil
+
+    from kisa_lerobot.pipeline.sharded_annotation import AnnotateShard, MergeShards, shard_timing
+    from kisa_lerobot.sharding import ShardedJobConfig, run_shards
+
+    counts = [int(c) for c in args.workers_axis.split(",") if c]
+    if not counts:
+        return
+    print(
+        f"\n== sharded annotation on datatrove's local executor: {n_eps} episodes, {n_frames} frames, "
+        f"{args.threads} threads split between the workers =="
+    )
+    rows = []
+    for w in counts:
+        run_dir = work / f"sharded_{w}"
+        shutil.rmtree(run_dir, ignore_errors=True)
+        shards = AnnotateShard(
+            checkpoint=str(Path(args.checkpoint).resolve()),
+            repo_id=None,
+            root=str(Path(args.dataset_root).resolve()),
+            episodes=None,
+            camera_key=args.camera_key,
+            cache_dir=None,
+            align_to_task=False,
+            task_separator=", then ",
+            device="cpu",
+            work_dir=str(run_dir),
+            torch_threads=max(1, args.threads // w),
+        )
+        t0 = time.perf_counter()
+        run_shards(ShardedJobConfig(executor="local", workers=w), shards, run_dir, "bench")
+        t_shards = time.perf_counter() - t0
+        ranks = [shard_timing(shards.shard_path(r)) for r in range(w)]
+        c1, t1 = time.process_time(), time.perf_counter()
+        MergeShards(shards, w, str(run_dir / "annotated"), None, overwrite=True)(0, 1)
+        t_merge, c_merge = time.perf_counter() - t1, time.process_time() - c1
+        total = t_shards + t_merge
+        slowest = max(r["startup_cpu_s"] + r["annotate_cpu_s"] for r in ranks)
+        rows.append((w, total, slowest + c_merge))
+        print(
+            f"  {w} worker(s): {n_eps / total:6.2f} episodes/s wall ({total:7.1f} s = ranks {t_shards:6.1f} s + "
+            f"merge {t_merge:5.1f} s, merge share {t_merge / total:5.1%}); CPU-bound "
+            f"{n_eps / (slowest + c_merge):6.2f} episodes/s (merge {c_merge / (slowest + c_merge):5.1%} of it)"
+        )
+        for r, t in enumerate(ranks):
+            print(
+                f"      rank {r}: {t['episodes']:4d} episodes, CPU start-up {t['startup_cpu_s']:6.1f} s + "
+                f"annotation {t['annotate_cpu_s']:7.1f} s, wall {t['wall_s']:7.1f} s"
+            )
+        print(f"      merge: CPU {c_merge:6.1f} s, wall {t_merge:6.1f} s")
+        shutil.rmtree(run_dir, ignore_errors=True)
+    base = rows[0]
+    for w, total, cpu in rows[1:]:
+        print(
+            f"  {w} vs {base[0]} worker(s): wall speed-up {base[1] / total:.2f}x, CPU-bound speed-up "
+            f"{base[2] / cpu:.2f}x (same run)"
+        )
 
 
 if __name__ == "__main__":
