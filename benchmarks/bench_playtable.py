@@ -1,7 +1,10 @@
 """Playtable speed and expert figures: env steps/s physics-only and with the 128x128 static camera on
-one pinned core, and the per-category scripted-expert success table.
+one pinned core, and the per-category scripted-expert success table, per variation level and
+embodiment if asked.
 
     .venv/bin/python benchmarks/bench_playtable.py --trials 50
+    .venv/bin/python benchmarks/bench_playtable.py --no_speed --chains 0 --trials 50 \\
+        --levels none,shapes,placement,all --embodiments hand,arm
 
 Pinning (os.sched_setaffinity) and LP_NUM_THREADS=1 keep Mesa's render threads from contending with
 the physics (ARCHITECTURE.md 13); both are set before mujoco is imported.
@@ -49,7 +52,16 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1500, help="env steps per speed measurement")
     ap.add_argument("--core", type=int, default=0, help="CPU core to pin to")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--variation", action="store_true", help="expert table with SceneVariation enabled")
+    ap.add_argument(
+        "--levels",
+        default="none",
+        help="comma-separated variation levels for the expert table (variation.LEVELS, e.g. "
+        "'none,shapes,placement,all'); each gets its own table",
+    )
+    ap.add_argument(
+        "--embodiments", default="hand", help="comma-separated embodiments for the expert table (hand,arm)"
+    )
+    ap.add_argument("--no_speed", action="store_true", help="skip the env steps/s measurement")
     ap.add_argument(
         "--chains", type=int, default=50, help="expert chains of 5 (CALVIN protocol) to run (0 = skip)"
     )
@@ -57,31 +69,50 @@ def main() -> None:
     os.sched_setaffinity(0, {args.core})
 
     load0 = os.getloadavg()[0]
-    phys = steps_per_second(False, args.steps, args.seed)
-    cam = steps_per_second(True, args.steps, args.seed)
-    print(f"load average before / after: {load0:.2f} / {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    print("env steps/s on one pinned core (15 Hz control, 30 substeps)   wall-clock   per CPU-second")
-    print(f"  physics only                          (target >= 1000) {phys[0]:10.0f} {phys[1]:14.0f}")
-    print(f"  with the 128x128 static camera        (target >=  500) {cam[0]:10.0f} {cam[1]:14.0f}")
+    if not args.no_speed:
+        phys = steps_per_second(False, args.steps, args.seed)
+        cam = steps_per_second(True, args.steps, args.seed)
+        print(
+            f"load average before / after: {load0:.2f} / {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+        )
+        print("env steps/s on one pinned core (15 Hz control, 30 substeps)   wall-clock   per CPU-second")
+        print(f"  physics only                          (target >= 1000) {phys[0]:10.0f} {phys[1]:14.0f}")
+        print(f"  with the 128x128 static camera        (target >=  500) {cam[0]:10.0f} {cam[1]:14.0f}")
 
     if args.trials > 0:
         from kisa_lerobot.sim.playtable.experts import benchmark_experts
-        from kisa_lerobot.sim.playtable.scene import SceneVariation
 
-        table = benchmark_experts(
-            trials=args.trials, seed=args.seed, variation=SceneVariation(enabled=args.variation)
-        )
-        print(
-            f"\nscripted expert success per CALVIN category ({args.trials} seeded trials each"
-            f"{', scene variation on' if args.variation else ''}):"
-        )
-        print(f"{'category':<20} {'success':>8} {'rate':>7} {'mean steps':>11} {'max steps':>10}")
-        for cat, r in table.items():
-            rate = 100 * r["success"] / r["trials"]
-            print(
-                f"{cat:<20} {r['success']:>4}/{r['trials']:<3} {rate:6.1f}% {r['mean_steps']:11.1f} {r['max_steps']:10d}"
-            )
+        summary = []
+        for embodiment in args.embodiments.split(","):
+            for level in args.levels.split(","):
+                c0 = time.process_time()
+                table = benchmark_experts(
+                    trials=args.trials, seed=args.seed, variation=level, embodiment=embodiment
+                )
+                cpu = time.process_time() - c0
+                print(
+                    f"\nscripted expert success per CALVIN category ({args.trials} seeded trials each; "
+                    f"variation level {level!r}, embodiment {embodiment!r}; {cpu:.0f} CPU s):"
+                )
+                print(f"{'category':<20} {'success':>8} {'rate':>7} {'mean steps':>11} {'max steps':>10}")
+                for cat, r in table.items():
+                    rate = 100 * r["success"] / r["trials"]
+                    print(
+                        f"{cat:<20} {r['success']:>4}/{r['trials']:<3} {rate:6.1f}% {r['mean_steps']:11.1f} "
+                        f"{r['max_steps']:10d}"
+                    )
+                ok = sum(r["success"] for r in table.values())
+                n = sum(r["trials"] for r in table.values())
+                worst = min(table.items(), key=lambda kv: kv[1]["success"] / kv[1]["trials"])
+                summary.append((embodiment, level, ok, n, worst))
         print("(steps at 15 Hz; CALVIN's per-subtask budget of 360 steps at 30 Hz is 180 here)")
+        if len(summary) > 1:
+            print(f"\n{'embodiment':<11} {'level':<20} {'all categories':>15} {'worst category':>28}")
+            for emb, level, ok, n, (wc, wr) in summary:
+                print(
+                    f"{emb:<11} {level:<20} {ok:>6}/{n:<4} {100 * ok / n:5.1f}% "
+                    f"{wc:>18} {100 * wr['success'] / wr['trials']:5.1f}%"
+                )
 
     if args.chains > 0:
         print(f"\nscripted experts through {args.chains} sampled chains of 5 (each expert starts where the")

@@ -229,3 +229,39 @@ def test_balanced_shard_size_finishes_uneven_splits_sooner():
     assert demos.balanced_shard_size([7], workers=1) == 10  # one worker: fewest shards
     with pytest.raises(ValueError, match="workers"):
         demos.balanced_shard_size([4], workers=0)
+
+
+def test_variation_embodiment_and_held_out_compositions_are_recorded(tmp_path):
+    """A test split of the generalisation study: every demo holds a held-out composition, the scene
+    is drawn from the level and shown by the second embodiment, and the dataset says so."""
+    from kisa_lerobot.sim.playtable.splits import L2_PAIRS, contains_composition
+    from kisa_lerobot.sim.playtable.variation import LEVELS
+
+    cfg = small_config(
+        tmp_path,
+        train_episodes=0,
+        test_episodes=2,
+        max_tasks=2,
+        static_size=32,
+        variation="colors",
+        embodiment="arm",
+        compositions="l2",
+        held_out="require",
+    )
+    paths = generate_demos(cfg)
+    root = paths["test"]
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert info["robot_type"] == "playtable_arm"
+    scene = json.loads((root / demos.SCENE_META_FILE).read_text())
+    assert (scene["variation"], scene["embodiment"], scene["split"]) == ("colors", "arm", "test")
+    assert sorted(map(tuple, scene["required_compositions"])) == sorted(L2_PAIRS)
+    pools = LEVELS["colors"].block_colors
+    for s in json.loads((root / demos.EPISODES_META_FILE).read_text()):
+        assert contains_composition(s["tasks"], L2_PAIRS), s["tasks"]
+        for color, block in s["scene"]["blocks"].items():
+            assert tuple(block["rgb"]) in pools[color]
+    assert (tmp_path / "demos" / "scene_sheet_test.png").stat().st_size > 5_000
+    with pytest.raises(ValueError, match="variation level"):
+        generate_demos(small_config(tmp_path / "bad", variation="glitter"))
+    with pytest.raises(ValueError, match="composition set"):
+        generate_demos(small_config(tmp_path / "bad", compositions="l9"))

@@ -210,7 +210,7 @@ def test_doing_nothing_never_satisfies_the_oracle(physics_env):
 
 
 def test_scene_variation_changes_geometry_and_looks():
-    env = PlaytableEnv(static_size=64, gripper_camera=False, variation=S.SceneVariation(enabled=True))
+    env = PlaytableEnv(static_size=64, gripper_camera=False, variation="all")
     seen_shapes, frames = set(), []
     for seed in range(4):
         obs, _ = env.reset(seed=seed, options={"initial_state": START})

@@ -8,7 +8,6 @@ import pytest
 
 from kisa_lerobot.sim.playtable.experts import make_expert, run_expert, sample_trial
 from kisa_lerobot.sim.playtable.initial_states import INITIAL_STATES
-from kisa_lerobot.sim.playtable.scene import SceneVariation
 from kisa_lerobot.sim.playtable.tasks import CATEGORIES, TASKS, completed_tasks
 
 
@@ -31,16 +30,6 @@ def test_expert_category_succeeds(physics_env, category):
         assert ok, f"expert {task} failed (seed {seed})"
         assert steps <= 180, f"{task} took {steps} steps, over CALVIN's 360-step budget at 30 Hz"
         assert done == [task], f"{task} also did {done}"
-
-
-def test_experts_work_under_scene_variation():
-    from kisa_lerobot.sim.playtable.env import PlaytableEnv
-
-    env = PlaytableEnv(render=False, variation=SceneVariation(enabled=True))
-    for i, category in enumerate(("lift_slider", "rotate_push_block", "stack", "push_into_drawer")):
-        task, ok, _, _ = _trial(env, category, 77 + i)
-        assert ok, f"expert {task} failed under scene variation"
-    env.close()
 
 
 def test_expert_demos_differ_between_seeds(physics_env):

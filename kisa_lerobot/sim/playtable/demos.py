@@ -36,6 +36,7 @@ STATIC_KEY = "observation.images.static"
 GRIPPER_KEY = "observation.images.gripper"
 SPLIT_IDS = {"train": 0, "test": 1}
 EPISODES_META_FILE = "meta/playtable_episodes.json"
+SCENE_META_FILE = "meta/playtable_scene.json"  # how the split was generated: variation, embodiment, ...
 VIDEO_PRESET = 12  # libsvtav1 speed preset (LeRobot's default); 13 saves nothing measurable at 128 px
 # Keyframe interval. With LeRobot's default GOP of 2, SVT-AV1 takes ~1.55 ms CPU per camera frame; with 4,
 # ~1.2 ms (8: ~0.9). A random single-frame read with pyav then costs ~3.7 instead of ~3.2 ms (opening the
@@ -90,6 +91,20 @@ class DemoConfig:
     allow_eval_chains: bool = False
     """Keep demos that reproduce an evaluation chain; each episode then records its overlap
     (meta/playtable_episodes.json "eval_overlap") and the generator reports how many overlap."""
+    require: list[list[str]] = field(default_factory=list)
+    """Ordered compositions of which every demo must contain at least one (a test split of
+    compositions the training split excluded). Empty: no requirement."""
+    compositions: str | None = None
+    """A named set of held-out compositions (splits.COMPOSITION_SETS, e.g. "l2"), added to `exclude`
+    with held_out=exclude (training splits) or to `require` with held_out=require (test splits)."""
+    held_out: str = "exclude"
+    variation: str = "none"
+    """Scene variation level (variation.LEVELS: none, shades, colors, shapes, furniture, lighting,
+    camera, placement, all; several joined by "+"), drawn per episode from its seed and recorded in
+    meta/playtable_scene.json and per episode in meta/playtable_episodes.json."""
+    embodiment: str = "hand"
+    """The hand and static camera (embodiments.EMBODIMENTS: "hand", the training one, or "arm");
+    recorded as the dataset's robot_type (playtable_<name>)."""
     contact_sheet: bool = True
 
 
@@ -102,6 +117,7 @@ class EpisodeRecord:
     tasks: list[str]
     instructions: list[str]  # one training phrasing per task: the episode's `task` joins them
     eval_overlap: int  # tasks shared from the start with an evaluation chain (chains.eval_chain_overlap)
+    scene: dict  # what the variation drew for this episode (variation.SceneDraw.summary)
     keyframes: list[int]  # frame index where each task was first reported done
     static: np.ndarray  # uint8 [T, H, W, 3]
     gripper: np.ndarray | None
@@ -121,6 +137,7 @@ class EpisodeRecord:
             "instructions": list(self.instructions),
             "eval_overlap": self.eval_overlap,
             "keyframes": list(self.keyframes),
+            "scene": self.scene,
             "length": self.length,
         }
 
@@ -135,12 +152,19 @@ def episode_seed(seed: int, split: str, index: int, attempt: int = 0) -> int:
     return int(seq.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1))
 
 
-def _contains_excluded(tasks: list[str], exclude: frozenset[tuple[str, ...]]) -> bool:
-    for comp in exclude:
-        n = len(comp)
-        if any(tuple(tasks[i : i + n]) == comp for i in range(len(tasks) - n + 1)):
-            return True
-    return False
+def composition_rules(cfg: DemoConfig) -> tuple[frozenset[tuple[str, ...]], frozenset[tuple[str, ...]]]:
+    """(excluded, required) ordered compositions of `cfg`, the named set included."""
+    from kisa_lerobot.sim.playtable.splits import composition_set
+
+    exclude = {tuple(c) for c in cfg.exclude}
+    require = {tuple(c) for c in cfg.require}
+    if cfg.held_out not in ("exclude", "require"):
+        raise ValueError(f"held_out must be 'exclude' or 'require', got {cfg.held_out!r}.")
+    if cfg.compositions:
+        (exclude if cfg.held_out == "exclude" else require).update(composition_set(cfg.compositions))
+    if exclude & require:
+        raise ValueError(f"Compositions both excluded and required: {sorted(exclude & require)}.")
+    return frozenset(exclude), frozenset(require)
 
 
 def _add_cpu(cpu: dict[str, float] | None, stage: str, t0: float) -> float:
@@ -188,18 +212,24 @@ def draw_demo_chain(rng: np.random.Generator, cfg: DemoConfig) -> tuple[Symbolic
     the task set, redrawn while it contains an excluded composition or (unless allow_eval_chains)
     begins like an evaluation chain from the same start state."""
     from kisa_lerobot.sim.playtable.chains import eval_chain_overlap, sample_chain
+    from kisa_lerobot.sim.playtable.splits import contains_composition
     from kisa_lerobot.sim.playtable.tasks import task_set
 
-    exclude = frozenset(tuple(c) for c in cfg.exclude)
+    exclude, require = composition_rules(cfg)
     keys = eval_keys(cfg)
     length = int(rng.integers(cfg.min_tasks, cfg.max_tasks + 1))
     for _ in range(1000):
         state, tasks = sample_chain(rng, length=length, tasks=task_set(cfg.task_set))
         overlap = eval_chain_overlap(state, tasks, keys)
-        if not _contains_excluded(tasks, exclude) and (cfg.allow_eval_chains or not overlap):
+        if (
+            not contains_composition(tasks, exclude)
+            and (not require or contains_composition(tasks, require))
+            and (cfg.allow_eval_chains or not overlap)
+        ):
             return state, tasks, overlap
     raise DemoFailedError(
         f"could not draw a {length}-task chain avoiding the excluded compositions and evaluation chains"
+        + (" and holding a required one" if require else "")
     )
 
 
@@ -218,6 +248,7 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
     cpu = base.stage_cpu
     t = time.process_time() if cpu is not None else 0.0
     obs, info = env.reset(seed=seed, options={"initial_state": state, "tasks": tasks})
+    scene = base.scene_draw.summary()
     _add_cpu(cpu, "reset", t)
     frames: dict[str, list] = {"static": [], "gripper": [], "state": [], "env": [], "action": []}
 
@@ -254,6 +285,7 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
         tasks=list(tasks),
         instructions=instructions,
         eval_overlap=overlap,
+        scene=scene,
         keyframes=keyframes,
         static=np.stack(frames["static"]),
         gripper=np.stack(frames["gripper"]) if frames["gripper"] else None,
@@ -409,6 +441,7 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu:
         def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
             return EpisodeVideoEncoder(fps, rgb_encoder, encoder_threads, cpu=cpu)
 
+    from kisa_lerobot.sim.playtable.embodiments import get_embodiment
     from kisa_lerobot.sim.playtable.env import CONTROL_HZ
 
     clock = time.process_time()
@@ -419,7 +452,7 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu:
             fps=CONTROL_HZ,
             features=dataset_features(cfg),
             root=tmp / "dataset",
-            robot_type="playtable_hand",
+            robot_type=get_embodiment(cfg.embodiment).robot_type,
             use_videos=True,
             # frames go straight into the encoder (no PNG round trip), encoded once per episode
             rgb_encoder=RGBEncoderConfig(g=VIDEO_GOP, **VIDEO_CODECS[cfg.video_codec]),
@@ -476,7 +509,12 @@ def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str, frozenset]) -
 
     t = time.process_time()
     cpu = {"worker start": t - c0}
-    env = PlaytableEnv(static_size=cfg.static_size, gripper_camera=cfg.gripper_camera)
+    env = PlaytableEnv(
+        static_size=cfg.static_size,
+        gripper_camera=cfg.gripper_camera,
+        variation=cfg.variation,
+        embodiment=cfg.embodiment,
+    )
     env.stage_cpu = cpu
     try:
         records = [generate_with_retries(env, cfg, split, i) for i in indices]
@@ -549,16 +587,50 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
         repo_id=f"{cfg.repo_id}_{split}",
         provenance=default_provenance(
             annotator="playtable-oracle",
-            parameters={"seed": cfg.seed, "split": split, "task_set": cfg.task_set},
+            parameters={
+                "seed": cfg.seed,
+                "split": split,
+                "task_set": cfg.task_set,
+                "variation": cfg.variation,
+                "embodiment": cfg.embodiment,
+            },
         ),
         overwrite=True,
     )
     for ep, s in enumerate(summaries):
         s["episode_index"] = ep
     (staged / EPISODES_META_FILE).write_text(json.dumps(summaries, indent=1), encoding="utf-8")
+    (staged / SCENE_META_FILE).write_text(json.dumps(scene_meta(cfg, split), indent=1), encoding="utf-8")
     os.replace(staged, out)
     shutil.rmtree(work, ignore_errors=True)
     return out
+
+
+def scene_meta(cfg: DemoConfig, split: str) -> dict:
+    """The split's generation settings a reader of the dataset needs to know what it shows."""
+    from kisa_lerobot.sim.playtable.embodiments import get_embodiment
+    from kisa_lerobot.sim.playtable.variation import variation_level
+
+    emb = get_embodiment(cfg.embodiment)
+    exclude, require = composition_rules(cfg)
+    return {
+        "split": split,
+        "seed": cfg.seed,
+        "variation": cfg.variation,
+        "variation_factors": variation_level(cfg.variation).describe(),
+        "embodiment": emb.name,
+        "embodiment_description": emb.description,
+        "robot_type": emb.robot_type,
+        "task_set": cfg.task_set,
+        "min_tasks": cfg.min_tasks,
+        "max_tasks": cfg.max_tasks,
+        "compositions": cfg.compositions,
+        "excluded_compositions": sorted(list(c) for c in exclude),
+        "required_compositions": sorted(list(c) for c in require),
+        "perturb_actions": cfg.perturb_actions,
+        "static_size": cfg.static_size,
+        "gripper_camera": cfg.gripper_camera,
+    }
 
 
 def generate_split(
@@ -624,19 +696,28 @@ def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[s
         raise ConfigError(
             f"Unknown DemoConfig.video_codec {cfg.video_codec!r}; use one of {sorted(VIDEO_CODECS)}."
         )
+    from kisa_lerobot.sim.playtable.embodiments import get_embodiment
     from kisa_lerobot.sim.playtable.tasks import task_set
+    from kisa_lerobot.sim.playtable.variation import variation_level
 
-    task_set(cfg.task_set)  # an unknown name fails here, before any worker starts
+    # unknown names fail here, before any worker starts
+    task_set(cfg.task_set)
+    variation_level(cfg.variation)
+    get_embodiment(cfg.embodiment)
+    composition_rules(cfg)
     Path(cfg.output_dir).mkdir(parents=True, exist_ok=True)
     paths = {}
     for split, n in (("train", cfg.train_episodes), ("test", cfg.test_episodes)):
         path = generate_split(cfg, split, n, timings)
         if path is not None:
             paths[split] = path
-    if cfg.contact_sheet and "train" in paths:
-        from kisa_lerobot.sim.playtable.contact_sheet import save_contact_sheet
+    if cfg.contact_sheet and paths:
+        from kisa_lerobot.sim.playtable.contact_sheet import save_contact_sheet, save_dataset_sheet
 
-        save_contact_sheet(paths["train"], episode=0, out_png=Path(cfg.output_dir) / "contact_sheet.png")
+        first = paths.get("train", paths.get("test"))
+        save_contact_sheet(first, episode=0, out_png=Path(cfg.output_dir) / "contact_sheet.png")
+        for split, path in paths.items():
+            save_dataset_sheet(path, out_png=Path(cfg.output_dir) / f"scene_sheet_{split}.png")
     return paths
 
 

@@ -27,6 +27,8 @@ import numpy as np  # noqa: E402
 from gymnasium import spaces  # noqa: E402
 
 from kisa_lerobot.sim.playtable import scene as S  # noqa: E402
+from kisa_lerobot.sim.playtable import variation as V  # noqa: E402
+from kisa_lerobot.sim.playtable.embodiments import get_embodiment  # noqa: E402
 from kisa_lerobot.sim.playtable.state import (  # noqa: E402
     ACTION_DIM,
     BLOCKS,
@@ -136,17 +138,28 @@ class PlaytableEnv(gym.Env):
         static_size: int | tuple[int, int] = 128,
         gripper_camera: bool = True,
         render: bool = True,
-        variation: S.SceneVariation | None = None,
+        variation: V.SceneVariation | str | None = None,
         max_episode_steps: int | None = None,
         render_mode: str | None = "rgb_array",
+        embodiment: str = "hand",
     ):
+        """`variation`: a SceneVariation or a level name of variation.LEVELS (e.g. "shades",
+        "shapes+placement", "all"; default none: the training look); `embodiment`: the hand and
+        static camera of embodiments.EMBODIMENTS ("hand", the training one, or "arm")."""
         h, w = (static_size, static_size) if isinstance(static_size, int) else tuple(static_size)
         if not (16 <= h <= 200 and 16 <= w <= 200):
             raise ValueError(f"static_size {(h, w)} is out of range; use 16..200 pixels per side.")
         self.static_size = (h, w)
         self.gripper_camera = gripper_camera and render
         self.render_images = render
-        self.variation = variation or S.SceneVariation()
+        if isinstance(variation, str):
+            variation = V.variation_level(variation)
+        self.variation = variation or V.SceneVariation()
+        self.embodiment = get_embodiment(embodiment)
+        # The variation's own seed stream (variation.py): reset(seed=s) restarts it from s.
+        self._variation_seed = np.random.SeedSequence()
+        self._variation_resets = 0
+        self.scene_draw: V.SceneDraw | None = None
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
         self._models: dict[tuple, tuple[mujoco.MjModel, dict]] = {}
@@ -186,7 +199,13 @@ class PlaytableEnv(gym.Env):
         if key == self._geom_key:
             return
         if key not in self._models:
-            m = mujoco.MjModel.from_xml_string(S.build_mjcf(block_geoms, self.static_size))
+            xml = S.build_mjcf(
+                block_geoms,
+                self.static_size,
+                embodiment=self.embodiment.name,
+                textures=self.variation.needs_textures,
+            )
+            m = mujoco.MjModel.from_xml_string(xml)
             ids = self._index(m)
             # The compiled camera pose: appearance jitter is applied relative to it, never cumulatively.
             ids["base_cam"] = (m.cam_pos[ids["cam_static"]].copy(), m.cam_quat[ids["cam_static"]].copy())
@@ -233,13 +252,10 @@ class PlaytableEnv(gym.Env):
             "switch_v": jv("switch_joint"),
             "led_geom": m.geom("led").id,
             "bulb_geom": m.geom("bulb").id,
-            "desk_geom": m.geom("desk").id,
             "cam_static": m.camera("static").id,
+            "furniture": {k: [m.geom(n).id for n in names] for k, names in S.FURNITURE_GEOMS.items()},
+            "materials": {t: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MATERIAL, t) for t in V.TEXTURES},
             "light": m.light("main").id,
-            "drawer_geoms": [
-                m.geom(n).id
-                for n in ("drawer_floor", "drawer_front", "drawer_back", "drawer_side_l", "drawer_side_r")
-            ],
         }
         for c in BLOCKS:
             ids[f"{c}_body"] = m.body(f"{c}_block").id
@@ -284,9 +300,16 @@ class PlaytableEnv(gym.Env):
                 "phrasing, max_episode_steps."
             )
         rng = self.np_random
-        block_geoms, app = S.sample_variation(self.variation, rng)
-        self._load_model(block_geoms)
-        self._apply_appearance(app)
+        if seed is not None:
+            self._variation_seed, self._variation_resets = (
+                np.random.SeedSequence([seed, V.VARIATION_STREAM]),
+                0,
+            )
+        draw_seed = np.random.SeedSequence(self._variation_seed.entropy, spawn_key=(self._variation_resets,))
+        self._variation_resets += 1
+        self.scene_draw = V.sample_variation(self.variation, draw_seed)
+        self._load_model(self.scene_draw.block_geoms)
+        self._apply_appearance(self.scene_draw.appearance)
         state = options.get("initial_state")
         if state is None:
             from kisa_lerobot.sim.playtable.initial_states import sample_initial_state
@@ -440,15 +463,18 @@ class PlaytableEnv(gym.Env):
         self.model.geom_rgba[self.ids["led_geom"]] = S.LED_ON_RGBA if self._led else S.LED_OFF_RGBA
         self.model.geom_rgba[self.ids["bulb_geom"]] = S.BULB_ON_RGBA if self._bulb else S.BULB_OFF_RGBA
 
-    def _apply_appearance(self, app: S.Appearance) -> None:
+    def _apply_appearance(self, app: V.Appearance) -> None:
         m, ids = self.model, self.ids
         for c in BLOCKS:
             m.geom_rgba[ids[f"{c}_geom"], :3] = app.block_rgb[c]
-        m.geom_rgba[ids["desk_geom"], :3] = app.desk_rgb
-        for g in ids["drawer_geoms"]:
-            m.geom_rgba[g, :3] = app.drawer_rgb
+        material = ids["materials"].get(app.texture, -1)
+        for part, rgb in (("desk", app.desk_rgb), ("drawer", app.drawer_rgb), ("cabinet", app.cabinet_rgb)):
+            for g in ids["furniture"][part]:
+                m.geom_rgba[g, :3] = rgb
+                m.geom_matid[g] = material
         m.light_dir[ids["light"]] = np.asarray(app.light_dir) / np.linalg.norm(app.light_dir)
         m.light_diffuse[ids["light"]] = app.light_diffuse
+        m.vis.headlight.ambient[:] = app.ambient
         pos0, quat0 = ids["base_cam"]
         cam = ids["cam_static"]
         m.cam_pos[cam] = pos0 + np.asarray(app.camera_dpos)
@@ -468,9 +494,14 @@ class PlaytableEnv(gym.Env):
         self._led, self._bulb, self._button_armed = bool(state.led), bool(state.lightbulb), True
         self._set_light_colors()
         self._gripper_action = 1.0
-        # Hand at a jittered home pose, open.
-        home = S.HAND_HOME + rng.uniform(-0.03, 0.03, 3)
-        yaw = S.HOME_YAW + rng.uniform(-0.2, 0.2)
+        # Hand at a jittered home pose, open (outside the training jitter under the placement level).
+        draw = self.scene_draw
+        if draw is not None and draw.hand_offset_band is not None:
+            home = S.HAND_HOME + V.offset_in_band(rng, draw.hand_offset_band, 3)
+            yaw = S.HOME_YAW + V.offset_in_band(rng, draw.hand_yaw_band or (0.2, 0.2), 1)[0]
+        else:
+            home = S.HAND_HOME + rng.uniform(-0.03, 0.03, 3)
+            yaw = S.HOME_YAW + rng.uniform(-0.2, 0.2)
         hq = euler_to_quat(np.array([0.0, 0.0, yaw]))
         d.qpos[ids["hand_q"] : ids["hand_q"] + 3] = home
         d.qpos[ids["hand_q"] + 3 : ids["hand_q"] + 7] = hq
@@ -488,8 +519,12 @@ class PlaytableEnv(gym.Env):
             (x0, x1), (y0, y1), z = S.PLACE_REGIONS[place]
             others = placed.setdefault(place, [])
             half = self.block_geoms[c].half
+            band = (draw.place_bands or {}).get(place) if draw is not None else None
             for _ in range(200):
-                xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+                if band is not None:
+                    xy = V.sample_in_band(rng, *band)
+                else:
+                    xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
                 if all(self._apart(xy, o, place) for o in others):
                     break
             else:  # region too crowded for rejection sampling: spread along x

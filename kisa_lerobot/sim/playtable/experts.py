@@ -720,6 +720,7 @@ def benchmark_experts(
     categories: list[str] | None = None,
     variation=None,
     progress: bool = True,
+    embodiment: str = "hand",
 ) -> dict[str, dict[str, float]]:
     """Expert success per CALVIN category over `trials` seeded trials each:
     {category: {"success", "trials", "mean_steps", "max_steps"}} (steps of the measured task).
@@ -727,10 +728,11 @@ def benchmark_experts(
     Each trial draws a task of the category and a start state from which it is possible
     (`sample_trial`), runs the prerequisite experts (e.g. lift before place), then the measured
     expert, judged by the oracle through the env's task tracking. A trial whose prerequisite fails
-    counts as a failure."""
+    counts as a failure. `variation` (a SceneVariation or level name) and `embodiment` pick the
+    scene (PlaytableEnv's options)."""
     from kisa_lerobot.sim.playtable.tasks import CATEGORIES
 
-    env = PlaytableEnv(render=False, variation=variation)
+    env = PlaytableEnv(render=False, variation=variation, embodiment=embodiment)
     rng = np.random.default_rng(seed)
     out = {}
     for cat in categories or list(CATEGORIES):

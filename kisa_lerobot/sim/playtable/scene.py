@@ -1,4 +1,4 @@
-"""Playtable's MuJoCo scene: the MJCF text, its fixed geometry, and seeded scene variation.
+"""Playtable's MuJoCo scene: the MJCF text and its fixed geometry.
 
 The env (env.py) and the experts (experts.py) both read the constants below, so the geometry lives
 in one place. Layout (metres, world frame; x = the robot's right when it faces the desk, y away from
@@ -11,7 +11,10 @@ the robot, z up; the desk top is z = 0):
   the left half, at 0.3 the right half), knob on the door;
 - a spring button (left, x = -0.40) that toggles the green LED behind it, a switch knob (right,
   x = 0.37..0.43) sliding along x whose position turns the lightbulb (on the cabinet) on or off;
-- three free blocks; a free hand welded to a mocap body, with two finger pads on slide joints.
+- three free blocks; a free hand welded to a mocap body, with two finger pads on slide joints
+  (embodiments.py: the training hand and a second embodiment).
+
+Seeded appearance, geometry and placement variation lives in variation.py.
 
 Contact settings are the verified ones of ARCHITECTURE.md section 13 (implicitfast, elliptic cones,
 impratio 10, condim 4 on pads and blocks, stiff weld interpolated by the env) with one change: the
@@ -22,7 +25,7 @@ experts' success did not change.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -88,43 +91,6 @@ DEFAULT_BLOCK_RGB = {"red": (0.85, 0.08, 0.08), "blue": (0.1, 0.2, 0.9), "pink":
 
 
 @dataclass(frozen=True)
-class SceneVariation:
-    """Seeded appearance / geometry variation for generalisation tests (off by default).
-
-    Every reset with `enabled=True` draws, from the env's seeded generator: a colour for each block
-    from `block_colors[color]` (the block keeps its name: "red" may be drawn as any red shade given),
-    a size from `block_sizes`, a shape from `block_shapes` ("box" or "cylinder"), desk / drawer colours,
-    light direction and intensity, and a static-camera jitter. Shapes and sizes change the model, so
-    the env recompiles it when they change (a compiled model is cached per geometry).
-    """
-
-    enabled: bool = False
-    block_colors: dict[str, tuple[tuple[float, float, float], ...]] = field(
-        default_factory=lambda: {
-            "red": ((0.85, 0.08, 0.08), (0.7, 0.0, 0.15), (0.95, 0.25, 0.1)),
-            "blue": ((0.1, 0.2, 0.9), (0.05, 0.35, 0.8), (0.2, 0.1, 0.75)),
-            "pink": ((1.0, 0.45, 0.75), (0.95, 0.55, 0.85), (0.9, 0.35, 0.65)),
-        }
-    )
-    block_sizes: tuple[float, ...] = (0.045, 0.05, 0.055)  # edge length / diameter (m)
-    block_shapes: tuple[str, ...] = ("box", "cylinder")
-    desk_colors: tuple[tuple[float, float, float], ...] = (
-        (0.55, 0.4, 0.25),
-        (0.7, 0.6, 0.45),
-        (0.4, 0.4, 0.42),
-    )
-    drawer_colors: tuple[tuple[float, float, float], ...] = (
-        (0.35, 0.25, 0.15),
-        (0.6, 0.6, 0.6),
-        (0.3, 0.4, 0.3),
-    )
-    light_dir_jitter: float = 0.4  # max tilt of the main light from vertical (radians)
-    light_intensity: tuple[float, float] = (0.5, 0.9)
-    camera_pos_jitter: float = 0.02  # metres
-    camera_angle_jitter: float = 0.03  # radians
-
-
-@dataclass(frozen=True)
 class BlockGeometry:
     shape: str = "box"  # "box" or "cylinder"
     size: float = 2 * BLOCK_HALF  # edge length (box) or diameter and height (cylinder)
@@ -132,62 +98,6 @@ class BlockGeometry:
     @property
     def half(self) -> float:
         return self.size / 2
-
-
-@dataclass(frozen=True)
-class Appearance:
-    """The per-reset, runtime-settable part of a variation (no recompile needed)."""
-
-    block_rgb: dict[str, tuple[float, float, float]]
-    desk_rgb: tuple[float, float, float]
-    drawer_rgb: tuple[float, float, float]
-    light_dir: tuple[float, float, float]
-    light_diffuse: float
-    camera_dpos: tuple[float, float, float]
-    camera_dangle: tuple[float, float, float]
-
-
-DEFAULT_APPEARANCE = Appearance(
-    block_rgb=DEFAULT_BLOCK_RGB,
-    desk_rgb=(0.55, 0.4, 0.25),
-    drawer_rgb=(0.35, 0.25, 0.15),
-    light_dir=(0.15, 0.3, -1.0),
-    light_diffuse=0.7,
-    camera_dpos=(0.0, 0.0, 0.0),
-    camera_dangle=(0.0, 0.0, 0.0),
-)
-
-
-def sample_variation(
-    var: SceneVariation, rng: np.random.Generator
-) -> tuple[dict[str, BlockGeometry], Appearance]:
-    """Draw one block geometry set and one appearance from `var` (defaults when disabled)."""
-    if not var.enabled:
-        return {c: BlockGeometry() for c in BLOCKS}, DEFAULT_APPEARANCE
-    geoms = {
-        c: BlockGeometry(
-            shape=str(var.block_shapes[rng.integers(len(var.block_shapes))]),
-            size=float(var.block_sizes[rng.integers(len(var.block_sizes))]),
-        )
-        for c in BLOCKS
-    }
-    for g in geoms.values():
-        if g.shape not in ("box", "cylinder"):
-            raise ValueError(f"SceneVariation.block_shapes has {g.shape!r}; use 'box' or 'cylinder'.")
-    tilt, az = rng.uniform(0, var.light_dir_jitter), rng.uniform(0, 2 * np.pi)
-    light_dir = (float(np.sin(tilt) * np.cos(az)), float(np.sin(tilt) * np.sin(az)), float(-np.cos(tilt)))
-    app = Appearance(
-        block_rgb={c: tuple(var.block_colors[c][rng.integers(len(var.block_colors[c]))]) for c in BLOCKS},
-        desk_rgb=tuple(var.desk_colors[rng.integers(len(var.desk_colors))]),
-        drawer_rgb=tuple(var.drawer_colors[rng.integers(len(var.drawer_colors))]),
-        light_dir=light_dir,
-        light_diffuse=float(rng.uniform(*var.light_intensity)),
-        camera_dpos=tuple(float(v) for v in rng.uniform(-var.camera_pos_jitter, var.camera_pos_jitter, 3)),
-        camera_dangle=tuple(
-            float(v) for v in rng.uniform(-var.camera_angle_jitter, var.camera_angle_jitter, 3)
-        ),
-    )
-    return geoms, app
 
 
 def _box(name, pos, half, rgba, extra=""):
@@ -213,8 +123,15 @@ def build_mjcf(
     block_geoms: dict[str, BlockGeometry] | None = None,
     static_size: tuple[int, int] = (128, 128),
     block_rgb: dict[str, tuple[float, float, float]] | None = None,
+    embodiment: str = "hand",
+    textures: bool = False,
 ) -> str:
-    """The scene as MJCF text. `block_geoms` picks each block's shape and size (default 5 cm boxes)."""
+    """The scene as MJCF text. `block_geoms` picks each block's shape and size (default 5 cm boxes),
+    `embodiment` the hand and static camera (embodiments.py); `textures` adds the furniture materials
+    variation.py switches between at reset (unused by the training look, which needs none)."""
+    from kisa_lerobot.sim.playtable.embodiments import get_embodiment, hand_xml
+
+    emb = get_embodiment(embodiment)
     block_geoms = block_geoms or {c: BlockGeometry() for c in BLOCKS}
     block_rgb = block_rgb or DEFAULT_BLOCK_RGB
     off = max(256, *static_size)
@@ -252,11 +169,10 @@ def build_mjcf(
         ]
     )
     blocks = "".join(_block_xml(c, block_geoms[c], block_rgb[c]) for c in BLOCKS)
-    px, pyy, pz = PAD_HALF
-    pad_extra = 'condim="4" mass="0.05" rgba="0.2 0.2 0.2 1"'
     bx, by = BUTTON_POS
     sx, sy, sz = SWITCH_KNOB
-    hx, hy, hz = HAND_HOME
+    hand = hand_xml(emb, HAND_HOME, f"{np.cos(HOME_YAW / 2)} 0 0 {np.sin(HOME_YAW / 2)}", PAD_OPEN)
+    assets = TEXTURE_ASSETS if textures else ""
     return f"""
 <mujoco model="playtable">
   <compiler angle="radian" autolimits="true"/>
@@ -268,11 +184,11 @@ def build_mjcf(
   </visual>
   <default>
     <geom friction="1 0.005 0.0001" solref="0.01 1" solimp="0.95 0.99 0.001"/>
-  </default>
+  </default>{assets}
   <worldbody>
     <light name="main" directional="true" pos="0 0 2" dir="0.15 0.3 -1" diffuse="0.7 0.7 0.7" specular="0 0 0"
       castshadow="false"/>
-    <camera name="static" pos="0 -1.1 0.95" xyaxes="1 0 0 0 0.62 0.785" fovy="45"/>
+    <camera name="static" {emb.static_camera}/>
     {_box("desk", (0, 0.08, -0.015), (0.5, 0.28, 0.015), desk)}
     {cabinet}
     <geom name="button_base" type="cylinder" pos="{bx} {by} 0.005" size="0.035 0.005" rgba="0.2 0.2 0.2 1"/>
@@ -302,22 +218,7 @@ def build_mjcf(
       <geom name="switch_knob" type="box" size="0.012 0.015 0.02" mass="0.02" rgba="0.9 0.9 0.9 1"/>
     </body>
     {blocks}
-    <body name="hand_mocap" mocap="true" pos="{hx} {hy} {hz}" quat="{np.cos(HOME_YAW / 2)} 0 0 {np.sin(HOME_YAW / 2)}"/>
-    <body name="hand" pos="{hx} {hy} {hz}" quat="{np.cos(HOME_YAW / 2)} 0 0 {np.sin(HOME_YAW / 2)}" gravcomp="1">
-      <freejoint name="hand_joint"/>
-      <inertial pos="0 0 0.05" mass="0.5" diaginertia="0.002 0.002 0.002"/>
-      <geom name="palm" type="box" pos="0 0 0.042" size="0.015 0.06 0.012" rgba="0.3 0.3 0.35 1"/>
-      <geom name="wrist" type="cylinder" pos="0 0 0.1" size="0.012 0.045" rgba="0.5 0.5 0.55 1" {vis}/>
-      <camera name="gripper" pos="-0.04 0 0.045" xyaxes="0 -1 0 0.8 0 0.6" fovy="85"/>
-      <body name="pad_l" pos="0 {pyy} 0" gravcomp="1">
-        <joint name="pad_l_joint" type="slide" axis="0 1 0" range="0 {PAD_OPEN}" damping="50" armature="0.001"/>
-        <geom name="pad_l" type="box" size="{px} {pyy} {pz}" {pad_extra}/>
-      </body>
-      <body name="pad_r" pos="0 {-pyy} 0" gravcomp="1">
-        <joint name="pad_r_joint" type="slide" axis="0 -1 0" range="0 {PAD_OPEN}" damping="50" armature="0.001"/>
-        <geom name="pad_r" type="box" size="{px} {pyy} {pz}" {pad_extra}/>
-      </body>
-    </body>
+    {hand}
   </worldbody>
   <contact>
     <exclude body1="pad_l" body2="pad_r"/>
@@ -335,6 +236,24 @@ def build_mjcf(
   </actuator>
 </mujoco>
 """
+
+
+# Furniture surface looks of the `furniture` variation (variation.TEXTURES; "plain" = no material).
+# Textures multiply the geom's colour, so white-based textures keep the drawn colour.
+TEXTURE_ASSETS = """
+  <asset>
+    <texture name="checker" type="2d" builtin="checker" rgb1="1 1 1" rgb2="0.72 0.72 0.72" width="64"
+      height="64"/>
+    <texture name="grain" type="2d" builtin="flat" mark="random" random="0.35" rgb1="1 1 1"
+      markrgb="0.6 0.6 0.6" width="256" height="256"/>
+    <material name="checker" texture="checker" texrepeat="10 10" texuniform="true"/>
+    <material name="grain" texture="grain" texrepeat="2 2" texuniform="true"/>
+  </asset>"""
+FURNITURE_GEOMS = {
+    "desk": ("desk", "shelf"),
+    "drawer": ("drawer_floor", "drawer_front", "drawer_back", "drawer_side_l", "drawer_side_r"),
+    "cabinet": ("cabinet_base", "cab_wall_l", "cab_wall_r", "cab_back", "cab_top"),
+}
 
 
 # The contact label of every colliding geom (state.FIXTURE_PARTS, the gripper; blocks are labelled

@@ -49,6 +49,8 @@ class PlaytableEnvConfig(EnvConfig):
     subtask_steps: int | None = None  # None: CALVIN's 360 steps at 30 Hz scaled to `fps` (180)
     static_size: int = 128
     gripper_camera: bool = True
+    variation: str = "none"  # a scene variation level (kisa_lerobot.sim.playtable.variation.LEVELS)
+    embodiment: str = "hand"  # "hand" (the training one) or "arm" (kisa_lerobot.sim.playtable.embodiments)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
 
@@ -81,7 +83,13 @@ class PlaytableEnvConfig(EnvConfig):
 
     @property
     def gym_kwargs(self) -> dict:
-        return {"static_size": self.static_size, "gripper_camera": self.gripper_camera, "render": True}
+        return {
+            "static_size": self.static_size,
+            "gripper_camera": self.gripper_camera,
+            "render": True,
+            "variation": self.variation,
+            "embodiment": self.embodiment,
+        }
 
     def create_envs(
         self, n_envs: int, use_async_envs: bool = False
