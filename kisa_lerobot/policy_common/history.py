@@ -118,6 +118,19 @@ class RolloutHistory:
             self.extras[name] = torch.roll(value, -1, dims=1)
         return restarted
 
+    def peek(self, state: torch.Tensor, row: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        """Row ``row``'s window (states [1, T, S], valid [1, T]) with ``state`` [1, S] appended, as ``push``
+        would make it, without changing the history (a question about the policy must not move it)."""
+        t = self.context_length
+        if self.states is None:
+            states = state.new_zeros(1, t, state.shape[-1])
+            valid = torch.zeros(1, t, dtype=torch.bool, device=state.device)
+        else:
+            states, valid = self.states[row : row + 1], self.valid[row : row + 1]
+        states, valid = torch.roll(states, -1, dims=1), torch.roll(valid, -1, dims=1)  # copies
+        states[:, -1], valid[:, -1] = state, True
+        return states, valid
+
     def set_extra(self, name: str, value: torch.Tensor) -> None:
         """Store the current step's value [B, ...] of a per-step extra (e.g. the active skill)."""
         b, t = value.shape[0], self.context_length

@@ -59,7 +59,7 @@ def chain_batch(b: int, t: int, g: torch.Generator, chains=None) -> tuple[dict, 
     chain = torch.randint(0, len(chains), (b,), generator=g)
     first = torch.tensor([chains[c][0] for c in chain])
     second = torch.tensor([chains[c][1] for c in chain])
-    switch = torch.randint(-t, t, (b,), generator=g)  # window position where the flag flips
+    switch = torch.randint(0, 2 * t, (b,), generator=g)  # window position where the flag flips (>= t: later)
     done = torch.arange(t)[None] >= switch[:, None]  # [B, T]
     skill = torch.where(done, second[:, None], first[:, None])
     state = 0.1 * torch.randn(b, t, 8, generator=g)
@@ -76,6 +76,11 @@ def chain_batch(b: int, t: int, g: torch.Generator, chains=None) -> tuple[dict, 
         "timestamp": torch.zeros(b),  # frame 0 mod H: the decision is at the last window position
     }
     return batch, skill[:, -1]
+
+
+def window(policy) -> int:
+    """Frames of the policy's training window (LISA's reaches back to its skill decisions' context)."""
+    return len(policy.config.window_offsets)
 
 
 def train_toy(policy, make_batch, steps: int) -> list[dict]:
@@ -102,7 +107,7 @@ def chain_policy(instruction_view: str = "tokens"):
         num_skills=4,
         context_length=4,
         fps=15.0,
-        skill_predictor_lr=1e-3,
+        skill_predictor_lr=3e-3,
         instruction_view=instruction_view,
     )
     return LISAPolicy(features_config(cfg))

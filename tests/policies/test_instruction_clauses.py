@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 from lerobot_policy_lisa import LISAConfig, LISAPolicy
-from policy_toys import CHAINS, chain_accuracy, chain_batch, chain_policy, train_toy
+from policy_toys import CHAINS, chain_accuracy, chain_batch, chain_policy, train_toy, window
 
 from kisa_lerobot.policy_common.text import get_instruction_embedder, split_clauses
 from kisa_lerobot.sim.playtable.chains import chain_instruction
@@ -52,7 +52,7 @@ def test_clause_view_generalises_to_unseen_chains_better_than_tokens(tmp_path):
         torch.manual_seed(0)
         g = torch.Generator().manual_seed(1)
         policy = chain_policy(view)
-        infos = train_toy(policy, lambda g=g: chain_batch(32, 4, g)[0], steps=60)
+        infos = train_toy(policy, lambda g=g, p=policy: chain_batch(32, window(p), g)[0], steps=80)
         assert infos[-1]["skill_ce"] < infos[0]["skill_ce"]
         assert chain_accuracy(policy, g, CHAINS) >= 0.9, view
         unseen[view] = chain_accuracy(policy, g, UNSEEN_CHAINS)

@@ -16,6 +16,7 @@ from policy_toys import (
     features_config,
     instruction_batch,
     train_toy,
+    window,
 )
 
 
@@ -25,7 +26,7 @@ def test_vq_uses_several_codes_for_distinct_behaviours(tmp_path):
     # one frame of context: the behaviour must come from the code (an action history would reveal it)
     cfg = features_config(LISAConfig(device="cpu", context_length=1, horizon=1, skill_predictor_lr=1e-4))
     policy = LISAPolicy(cfg)
-    infos = train_toy(policy, lambda: instruction_batch(32, 1, g)[0], steps=120)
+    infos = train_toy(policy, lambda: instruction_batch(32, window(policy), g)[0], steps=120)
     assert infos[-1]["bc_loss"] < 0.5 * infos[0]["bc_loss"], (infos[0], infos[-1])
 
     policy.eval()
@@ -55,7 +56,7 @@ def test_skill_predictor_learns_instruction_and_history_to_skill():
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(1)
     policy = chain_policy()
-    infos = train_toy(policy, lambda: chain_batch(32, 4, g)[0], steps=40)
+    infos = train_toy(policy, lambda: chain_batch(32, window(policy), g)[0], steps=80)
     assert infos[-1]["skill_ce"] < infos[0]["skill_ce"]
     accuracy = chain_accuracy(policy, g)
     assert accuracy >= 0.9, accuracy

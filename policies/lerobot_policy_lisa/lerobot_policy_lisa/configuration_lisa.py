@@ -28,6 +28,9 @@ from kisa_lerobot.policy_common.text import DEFAULT_CLAUSE_SEPARATOR
 
 SKILL_SOURCES = ("vq", "annotations")
 INSTRUCTION_VIEWS = ("tokens", "clauses")
+SKILL_CONTEXTS = ("rollout", "window")
+VQ_ESTIMATORS = ("straight_through", "rotation")
+VQ_BC_POSITIONS = ("all", "governed")
 
 
 @PreTrainedConfig.register_subclass("lisa")
@@ -37,8 +40,17 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     """'vq' (skill discovery) or 'annotations' (the dataset's skill_index column)."""
     horizon: int = 10
     """H: the skill predictor chooses a new skill every H steps."""
+    skill_context: str = "rollout"
+    """What the skill predictor reads when it is trained: 'rollout' = exactly what ``select_action``
+    gives it at a decision, the ``context_length`` frames ending at the sample's last decision frame
+    (the training window then reaches ``horizon - 1`` frames further back); 'window' = the sample's own
+    window truncated at the decision frame (shorter history, another position embedding; the earlier
+    implementation)."""
     policy_layers: int = 1
     skill_predictor_layers: int = 1
+    low_level_instruction: bool = False
+    """The low level also reads the pooled instruction embedding (a second prefix token), not only the
+    skill; LISA's low level sees the skill only (paper)."""
     instruction_view: str = "tokens"
     """What the skill predictor reads of the instruction: 'tokens' (MiniLM's per-token states, the
     paper) or 'clauses' (one MiniLM sentence embedding per clause, split at ``clause_separator``): for
@@ -55,6 +67,15 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     vq_decay: float = 0.99
     vq_commitment: float = 0.25
     vq_kmeans_init: bool = True
+    vq_estimator: str = "straight_through"
+    """How the behaviour-cloning gradient crosses the quantiser: 'straight_through' (the paper's
+    estimator: the code's gradient copied to the predictor's output) or 'rotation' (the rotation trick,
+    vector-quantize-pytorch's default for dim > 1)."""
+    vq_bc_positions: str = "all"
+    """Which window positions behaviour cloning covers in vq mode: 'all' (each position conditioned on
+    the code that governed it: the current decision's, or the previous one's for the frames before it,
+    both chosen at rollout's context; the training window reaches 2 x horizon - 1 frames back) or
+    'governed' (only the positions from the current decision on, all conditioned on its code)."""
     vq_dead_code_ratio: float = 0.1
     """Codes whose EMA cluster size falls below this fraction of the mean are re-seeded from the batch
     (0 = never). Not in the paper's table; vector-quantize-pytorch's standard remedy against codebook
@@ -63,6 +84,8 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     num_skills: int | None = None
     """Size of the skill library (annotations mode); filled from meta/skills.json at training time."""
     skill_names: list[str] | None = None
+    skill_texts: list[str] | None = None
+    """Per skill, its text in the library (what ``generate_text`` reports as the active skill)."""
     skill_library_sha256: str | None = None
     fps: float | None = None
     """Dataset frame rate, to align training decision points with the rollout's every-H-steps schedule."""
@@ -90,4 +113,27 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
             ) from err
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        for name, value, choices in (
+            ("skill_context", self.skill_context, SKILL_CONTEXTS),
+            ("vq_estimator", self.vq_estimator, VQ_ESTIMATORS),
+            ("vq_bc_positions", self.vq_bc_positions, VQ_BC_POSITIONS),
+        ):
+            if value not in choices:
+                raise ValueError(f"--policy.{name}={value!r} is not one of {choices}.")
+        if self.vq_bc_positions == "all" and self.skill_source == "vq" and self.skill_context != "rollout":
+            raise ValueError(
+                "--policy.vq_bc_positions=all conditions each position on the code chosen at rollout's context "
+                "for it: use it with --policy.skill_context=rollout, or set --policy.vq_bc_positions=governed."
+            )
         self.check_sizes()
+
+    @property
+    def window_offsets(self) -> list[int]:
+        """The training window: the low level's ``context_length`` frames, reaching back far enough that
+        the skill predictor's rollout context at the last decision (and, with vq_bc_positions=all, at the
+        one before) is in it."""
+        reach = self.context_length
+        if self.skill_context == "rollout":
+            decisions = 2 if self.skill_source == "vq" and self.vq_bc_positions == "all" else 1
+            reach += decisions * self.horizon - 1
+        return list(range(1 - reach, 1))

@@ -1,14 +1,21 @@
 """LISA: a skill predictor picks a skill every H steps; a decision transformer acts given it.
 
-Training sample = a window of the last ``T = context_length`` frames ending at frame ``t``.
-The decision point inside the window is the frame where a rollout would last have chosen a
-skill, ``t0 = t - (frame_index % H)`` (position ``j0``), so training sees the same schedule as
-``select_action``. The skill predictor reads the instruction tokens and the states up to ``j0``.
+Training sample = a window ending at frame ``f``. The low level reads its last ``T = context_length``
+frames. The skill decision that governs ``f`` was taken at frame ``d = f - (frame_index % H)`` (the
+rollout decides every H steps), and the skill predictor is trained on exactly what ``select_action``
+gives it there (``skill_context="rollout"``): the instruction and the T frames ending at ``d``, read at
+its last position. The training window therefore reaches ``H - 1`` frames further back (``2H - 1`` with
+``vq_bc_positions="all"``), which costs nothing with the in-memory windows. ``skill_context="window"``
+is the earlier scheme: the sample's own window truncated at ``d``.
 
-- ``vq``: its output at ``j0`` is quantised (VQ, straight-through) and conditions the low level;
-  the BC loss covers the positions ``j0..T-1`` the code governs; loss = BC + commitment.
-- ``annotations``: it is trained by cross-entropy to predict the annotated skill at ``j0``; the
-  low level is conditioned, per position, on the annotated skill (teacher forcing; unknown
+- ``vq``: the predictor's output is quantised (VQ, straight-through by default) and conditions the low
+  level; loss = BC + commitment. ``vq_bc_positions="all"``: the code of the decision before ``d`` is
+  computed too, at its own rollout context, and every window position is conditioned on the code that
+  governed it, so BC covers the whole window (rollout conditions each step the same way);
+  ``"governed"``: only the positions from ``d`` on, all conditioned on the current code. The batch's
+  code perplexity is logged.
+- ``annotations``: the predictor is trained by cross-entropy to predict the annotated skill at ``d``;
+  the low level is conditioned, per position, on the annotated skill (teacher forcing; unknown
   frames get a learned "unknown" embedding) and trained by BC on every position. No gradient
   crosses between the two levels (decoupled, paper eq. 19).
 """
@@ -20,7 +27,6 @@ import logging
 import torch
 import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION
 from torch import nn
 from vector_quantize_pytorch import VectorQuantize
 
@@ -40,6 +46,13 @@ from kisa_lerobot.policy_common.transformer import DecisionTransformer, causal_e
 from .configuration_lisa import LISAConfig
 
 logger = logging.getLogger(__name__)
+
+
+def code_perplexity(codes: torch.Tensor, num_codes: int) -> float:
+    """exp(entropy) of the codes' frequencies in a batch: 1 = one code used, ``num_codes`` = all equally."""
+    p = torch.bincount(codes.reshape(-1).long().cpu(), minlength=num_codes).float()
+    p = p[p > 0] / p.sum()
+    return float(torch.exp(-(p * p.log()).sum()))
 
 
 class SkillPredictor(nn.Module):
@@ -132,9 +145,16 @@ class LISAPolicy(PreTrainedPolicy):
                 kmeans_init=config.vq_kmeans_init,
                 kmeans_iters=10,
                 dead_code_threshold_ratio=config.vq_dead_code_ratio,
+                rotation_trick=config.vq_estimator
+                == "rotation",  # the library's default is the rotation trick
             )
             self.code_proj = nn.Linear(config.code_dim, config.d_model)
         self.policy = DecisionTransformer.for_policy(config, config.policy_layers)
+        self.instruction_proj = (
+            nn.Sequential(nn.Linear(TEXT_DIM, config.d_model), nn.LayerNorm(config.d_model))
+            if config.low_level_instruction
+            else None
+        )
         self.history = RolloutHistory(config.context_length)
         self._current: torch.Tensor | None = None  # per env row: skill index [B] or code [B, code_dim]
 
@@ -155,6 +175,7 @@ class LISAPolicy(PreTrainedPolicy):
             )
         self.config.num_skills = len(library)
         self.config.skill_names = list(library.names)
+        self.config.skill_texts = list(library.texts)
         self.config.skill_library_sha256 = library.sha256()
         self._dataset_table = load_skill_table(dataset_meta)
         self._dataset_fingerprint = table_fingerprint(*self._dataset_table)
@@ -175,21 +196,31 @@ class LISAPolicy(PreTrainedPolicy):
         self._current = None
 
     def reset_rows(self, rows) -> None:
-        """Forget the rollout history of the given batch rows only (their next step starts afresh and
-        chooses a new skill), for an evaluator that steps many envs in one batch and starts their
-        episodes at different times."""
+        """Forget the rollout history of the given batch rows only (their next step starts afresh),
+        for an evaluator that steps many envs in one batch and starts their episodes at different times."""
         self.history.reset_rows(rows)
 
     # --------------------------------------------------------------- training
-    def _decision_positions(self, batch: dict, t: int, device) -> torch.Tensor:
-        """Window position j0 of the last skill decision before each sample's frame."""
-        b = batch[ACTION].shape[0]
+    def _phases(self, batch: dict, b: int, device) -> torch.Tensor:
+        """Frames since each sample's last skill decision, ``frame_index % H`` ([B]; 0 without timestamps)."""
         ts = batch.get("timestamp")
         if ts is None or self.config.fps is None:
-            return torch.full((b,), t - 1, dtype=torch.long, device=device)
+            return torch.zeros(b, dtype=torch.long, device=device)
         frame = torch.round(torch.as_tensor(ts, device=device).float().reshape(b) * self.config.fps).long()
-        phase = torch.remainder(frame, self.config.horizon).clamp(max=t - 1)
-        return (t - 1) - phase
+        return torch.remainder(frame, self.config.horizon)
+
+    def _context(self, states: torch.Tensor, valid: torch.Tensor, end: torch.Tensor):
+        """The ``context_length`` frames of the window ending at position ``end`` per row (what the skill
+        predictor reads at rollout when it decides there): [B, T, S] and [B, T]."""
+        t = self.config.context_length
+        if int(end.min()) < t - 1:
+            raise ValueError(
+                f"The training window of {states.shape[1]} frames does not reach {t} frames before the skill "
+                f"decision; it must be the policy's window_offsets ({len(self.config.window_offsets)} frames)."
+            )
+        idx = end[:, None] + torch.arange(1 - t, 1, device=states.device)[None]
+        rows = torch.arange(states.shape[0], device=states.device)[:, None]
+        return states[rows, idx], valid[rows, idx]
 
     def annotated_skills(self, batch: dict, t: int) -> torch.Tensor:
         """The annotated skill of every window position, [B, t] int64 (-1 unknown), as carried by the
@@ -237,39 +268,67 @@ class LISAPolicy(PreTrainedPolicy):
         return self.skill_embedding(idx)
 
     def forward(self, batch: dict, reduction: str = "mean") -> tuple[torch.Tensor, dict]:
-        w = training_window(batch, self.config)
-        states, actions, valid, act_valid = w.states, w.actions, w.valid, w.action_valid
-        b, t = states.shape[:2]
-        device = states.device
-        text, text_mask = self._instruction(w.tasks, device)
-        j0 = self._decision_positions(batch, t, device)
+        cfg = self.config
+        window = training_window(batch, cfg)  # the whole window: the skill context reaches back further
+        states_w, valid_w, actions_w = window.states, window.valid, window.actions
+        b, w = states_w.shape[:2]
+        t = min(cfg.context_length, w)
+        device = states_w.device
+        states, valid, actions = states_w[:, -t:], valid_w[:, -t:], actions_w[:, -t:]
+        act_valid = window.action_valid[:, -t:]
         rows = torch.arange(b, device=device)
-        hl_valid = valid & (torch.arange(t, device=device)[None] <= j0[:, None])
-        hl_out = self.skill_predictor(text, text_mask, states, hl_valid)[rows, j0]  # [B, out]
-        info: dict[str, float] = {}
+        positions = torch.arange(t, device=device)[None]
+        text, text_mask = self._instruction(window.tasks, device)
+        phase = self._phases(batch, b, device)
+        j0 = (t - 1) - phase  # low-level window position of the last decision (< 0: before the window)
+        decision = (w - 1) - phase  # the same frame's position in the whole training window
+        if (
+            cfg.skill_context == "window"
+        ):  # the earlier scheme: a decision before the window counts at its start
+            decision = decision.clamp(min=w - t)
 
-        if self.config.skill_source == "annotations":
-            skills = self.annotated_skills(batch, t).to(device)
-            target = skills[rows, j0]
-            ce = F.cross_entropy(
-                hl_out, target, ignore_index=UNKNOWN_SKILL, reduction="none"
-            )  # 0 where unknown
-            cond = self._embed_skills(skills)  # teacher forcing, per position
+        def predict(end: torch.Tensor) -> torch.Tensor:
+            if cfg.skill_context == "rollout":
+                ctx_states, ctx_valid = self._context(states_w, valid_w, end)
+                return self.skill_predictor(text, text_mask, ctx_states, ctx_valid)[:, -1]
+            j = (end - (w - t)).clamp(min=0)
+            hl_valid = valid & (positions <= j[:, None])
+            return self.skill_predictor(text, text_mask, states, hl_valid)[rows, j]
+
+        info: dict[str, float] = {}
+        if cfg.skill_source == "annotations":
+            skills_w = self.annotated_skills(batch, w).to(device)
+            hl_out = predict(decision)
+            target = skills_w[rows, decision]
+            hl_loss = F.cross_entropy(hl_out, target, ignore_index=UNKNOWN_SKILL, reduction="none")
+            cond = self._embed_skills(skills_w[:, -t:])  # teacher forcing, per position
             prefix = cond[:, -1:]
             bc_mask = act_valid
-            hl_loss = ce
             known = target != UNKNOWN_SKILL
             if known.any():
                 info["skill_accuracy"] = float((hl_out.argmax(-1)[known] == target[known]).float().mean())
         else:
+            both = cfg.vq_bc_positions == "all"
+            hl_out = predict(decision)
+            if both:  # the decision before, which governs the window's frames before `decision`
+                hl_out = torch.cat([hl_out, predict(decision - cfg.horizon)])
             quantized, codes, commit = self.vq(hl_out[:, None])
             code_vec = self.code_proj(quantized[:, 0])
-            cond = code_vec[:, None].expand(b, t, -1)
-            prefix = code_vec[:, None]
-            bc_mask = act_valid & (torch.arange(t, device=device)[None] >= j0[:, None])
-            hl_loss = commit.reshape(()).expand(b) if commit.numel() == 1 else commit.reshape(b, -1).mean(1)
-            info["codes_used"] = float(torch.unique(codes).numel())
+            codes = codes.reshape(-1)
+            current = code_vec[:b]
+            if both:
+                before = positions < j0[:, None]
+                cond = torch.where(before[..., None], code_vec[b:, None], current[:, None])
+                bc_mask = act_valid
+            else:
+                cond = current[:, None].expand(b, t, -1)
+                bc_mask = act_valid & (positions >= j0[:, None])
+            prefix = current[:, None]
+            hl_loss = commit.reshape(()).expand(b) if commit.numel() == 1 else commit.reshape(-1, b).mean(0)
+            info["codes_used"] = float(torch.unique(codes[:b]).numel())
+            info["code_perplexity"] = code_perplexity(codes[:b], cfg.num_codes)
 
+        prefix = self._low_level_prefix(prefix, window.tasks)
         pred = self.policy(states, actions, prefix, valid, state_condition=cond)
         bc = window_bc_loss(pred, actions, bc_mask)
         per_sample = bc + hl_loss
@@ -277,6 +336,13 @@ class LISAPolicy(PreTrainedPolicy):
         info["vq_loss" if self.vq is not None else "skill_ce"] = float(hl_loss.mean().detach())
         loss = per_sample if reduction == "none" else per_sample.mean()
         return loss, info
+
+    def _low_level_prefix(self, skill_prefix: torch.Tensor, tasks: list[str]) -> torch.Tensor:
+        """The low level's prefix tokens: the skill, and with ``low_level_instruction`` the pooled instruction."""
+        if self.instruction_proj is None:
+            return skill_prefix
+        pooled = self.text.pooled(tasks, skill_prefix.device)
+        return torch.cat([skill_prefix, self.instruction_proj(pooled)[:, None]], dim=1)
 
     # ---------------------------------------------------------------- rollout
     @torch.no_grad()
@@ -312,13 +378,64 @@ class LISAPolicy(PreTrainedPolicy):
             prefix = cond[:, -1:]
         else:
             code_vec = self.code_proj(self._current)
-            cond = code_vec[:, None].expand(b, self.config.context_length, -1)
+            if self.config.vq_bc_positions == "all":  # each step conditioned on the code it ran under
+                h.set_extra("code", self._current)
+                cond = self.code_proj(h.extras["code"])
+            else:
+                cond = code_vec[:, None].expand(b, self.config.context_length, -1)
             prefix = code_vec[:, None]
-        return h.act(self.policy, prefix, state_condition=cond)
+        return h.act(self.policy, self._low_level_prefix(prefix, tasks), state_condition=cond)
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> torch.Tensor:
         return self.predict_action_chunk(batch)[:, 0]
+
+    # ------------------------------------------------------- text (rollout --interactive)
+    def supports_text_generation(self) -> bool:
+        """LeRobot's rollout asks ``generate_text`` for the policy's text: LISA's is its active skill."""
+        return True
+
+    def skill_text(self, skill: int) -> str:
+        """The library text of annotated skill ``skill`` (its name for a checkpoint without texts)."""
+        texts = self.config.skill_texts or [n.replace("_", " ") for n in (self.config.skill_names or [])]
+        if not 0 <= skill < len(texts):
+            raise ValueError(f"Skill {skill} is not in this checkpoint's library of {len(texts)} skills.")
+        return texts[skill]
+
+    @torch.no_grad()
+    def generate_text(self, batch: dict) -> str:
+        """The skill the policy is executing, as text (LeRobot 0.6 ``PreTrainedPolicy`` text head, shown by
+        ``lerobot-rollout --interactive``). ``batch`` is a preprocessed observation of one env row.
+
+        - a question (``query_kind`` "vqa" or none): the active skill of row 0, e.g. "open the drawer"
+          (vq: "skill code 7 of 20"); before the first action, the skill the high level would choose now;
+        - ``query_kind`` "next_subtask" with the goal in ``query_text``: the skill the high level chooses
+          for that goal from the current history and observation, as the subtask to run next (annotations
+          only: a vq code has no text a task could be set to).
+
+        Nothing the next action depends on changes (history, current skill)."""
+        kind = batch.get("query_kind") or "vqa"
+        if kind not in ("vqa", "next_subtask"):
+            raise ValueError(f"LISA answers 'vqa' and 'next_subtask' queries, not {kind!r}.")
+        if kind == "vqa" and self._current is not None:
+            return self._describe(self._current[0])
+        state, tasks = current_state(batch, self.config)
+        state = state[:1]
+        goal = batch.get("query_text") if kind == "next_subtask" else None
+        tasks = [goal] if goal else tasks[:1]
+        states, valid = self.history.peek(state)
+        if kind == "next_subtask" and self.vq is not None:
+            raise ValueError(
+                "A LISA trained with --policy.skill_source=vq chooses codes, which name no subtask; "
+                "next_subtask queries need a policy trained on annotations."
+            )
+        return self._describe(self.choose_skills(tasks, states, valid)[0])
+
+    def _describe(self, skill: torch.Tensor) -> str:
+        if self.vq is None:
+            return self.skill_text(int(skill))
+        code = int(torch.cdist(skill.reshape(1, -1).float(), self.vq.codebook.float()).argmin())
+        return f"skill code {code} of {self.config.num_codes}"
 
     @property
     def current_skills(self) -> torch.Tensor | None:
