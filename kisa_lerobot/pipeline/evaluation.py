@@ -90,6 +90,12 @@ class EvalConfig:
     encoders, sampling, sizes, loss, steps); the same embeddings serve every method."""
 
     test_root: str = "outputs/playtable_demos/test"
+    # several test splits (NAME=PATH or PATH) for the zero-shot transfer table (pipeline/transfer.py):
+    # KISA and FT- trained once per seed, every method scored on each split; test_root, the ablations
+    # and the task-aligned table are then not run
+    test_roots: list[str] = field(default_factory=list)
+    # the test_roots names whose episodes the horizon plot pools (default: all)
+    horizon_splits: list[str] | None = None
     output_dir: str = "outputs/kisa/eval"
     train: TrainConfig = field(default_factory=TrainConfig)
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
