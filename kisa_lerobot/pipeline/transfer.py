@@ -372,7 +372,7 @@ def write_horizon(out: Path, curves: dict, split_names: list[str]) -> Path:
     from kisa_lerobot.pipeline.plots import _pyplot
 
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     colors = {"KISA": "tab:red", "FT-": "tab:orange", "UVD": "tab:blue", "KTS": "tab:green"}
     ks_all = sorted({k for c in curves.values() for k in c})
     for label, entry in curves.items():
@@ -409,14 +409,17 @@ def write_horizon(out: Path, curves: dict, split_names: list[str]) -> Path:
         ax.set_ylim(0, 100)
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="lower left")
+    handles, labels = axes[0].get_legend_handles_labels()
+    axes[1].legend(
+        handles, labels, fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5)
+    )  # off the curves
     fig.suptitle(
         f"Keyframes and skills against the horizon, splits {', '.join(split_names)} (mean ± std over seeds)",
         fontsize=10,
     )
     fig.tight_layout()
     path = out / "horizon.png"
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     with open(out / "horizon.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
