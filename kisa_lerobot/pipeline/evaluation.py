@@ -260,19 +260,10 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
     # FT-: per-frame MLP, vanilla frame-level contrastive alignment, peaks chosen on validation; it
     # reads the frame features only (the paper's FT-R3M / VIP / LIV), like UVD and KTS
     ft = results["ft"] = MethodResult("FT- (frame-level fine-tune)", "table1")
-    ft_val, ft_test = vision_only(data.val), vision_only(test)
+    ft_test = vision_only(test)
     for seed in tqdm(cfg.seeds, desc="FT- seeds", disable=not tcfg.loop.progress):
-        aligner = FrameAligner(
-            int(data.train[0].embeddings.shape[1]), int(text_encoder.dim), replace(cfg.ft, seed=int(seed))
-        )
-        aligner.fit(
-            [e.embeddings for e in data.train],
-            [torch.from_numpy(e.sampled_skills) for e in data.train],
-            text,
-            progress=tcfg.loop.progress,
-        )
-        peak, _ = select_peak_config(
-            similarity_curves(aligner.model, ft_val, text), ft_val, tcfg.peak_search, tcfg.peak
+        aligner, peak = fit_ft_baseline(
+            replace(cfg.ft, seed=int(seed)), tcfg, data, text, int(text_encoder.dim)
         )
         sims = similarity_curves(aligner.model, ft_test, text)
         preds = [
@@ -367,6 +358,26 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         encoding="utf-8",
     )
     return {"output_dir": out, "results": results, "plots": plots, "meta": meta}
+
+
+def fit_ft_baseline(ft_cfg: FTConfig, tcfg: TrainConfig, data, text: torch.Tensor, text_dim: int):
+    """FT- for one seed: the frame-level aligner fitted on the training episodes' frame features
+    (vision only, like UVD and KTS) and its peak parameters chosen on the validation episodes, as
+    KISA's are. Shared by kisa-eval's Table 1 and the multi-split transfer table."""
+    from kisa_lerobot.pipeline.episodes import vision_only
+
+    aligner = FrameAligner(int(data.train[0].embeddings.shape[1]), text_dim, ft_cfg)
+    aligner.fit(
+        [e.embeddings for e in data.train],
+        [torch.from_numpy(e.sampled_skills) for e in data.train],
+        text,
+        progress=tcfg.loop.progress,
+    )
+    val = vision_only(data.val)
+    peak, _ = select_peak_config(
+        similarity_curves(aligner.model, val, text), val, tcfg.peak_search, tcfg.peak
+    )
+    return aligner, peak
 
 
 def _chain_orders(test_ds, test, library, separator: str) -> list[list[int]] | None:

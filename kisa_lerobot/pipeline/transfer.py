@@ -26,7 +26,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from kisa_lerobot.baselines.ft import FrameAligner
 from kisa_lerobot.baselines.kts import kts_segment
 from kisa_lerobot.baselines.uvd import uvd_segment
 from kisa_lerobot.cli import ConfigError, OutputExistsError
@@ -39,9 +38,9 @@ from kisa_lerobot.pipeline.evaluation import (
     MethodResult,
     _cell,
     _json_default,
+    fit_ft_baseline,
 )
 from kisa_lerobot.pipeline.predict import (
-    select_peak_config,
     similarity_curves,
     to_native,
 )
@@ -196,19 +195,9 @@ def run_transfer(cfg, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
             )
 
     # FT- reads the frame features only (like UVD and KTS), as in kisa-eval's Table 1
-    ft_val = vision_only(data.val)
     for seed in tqdm(cfg.seeds, desc="FT- seeds", disable=not tcfg.loop.progress):
-        aligner = FrameAligner(
-            int(data.train[0].embeddings.shape[1]), int(text_encoder.dim), replace(cfg.ft, seed=int(seed))
-        )
-        aligner.fit(
-            [e.embeddings for e in data.train],
-            [torch.from_numpy(e.sampled_skills) for e in data.train],
-            text,
-            progress=tcfg.loop.progress,
-        )
-        peak, _ = select_peak_config(
-            similarity_curves(aligner.model, ft_val, text), ft_val, tcfg.peak_search, tcfg.peak
+        aligner, peak = fit_ft_baseline(
+            replace(cfg.ft, seed=int(seed)), tcfg, data, text, int(text_encoder.dim)
         )
         for split in splits:
             sims = similarity_curves(aligner.model, vision_only(split.episodes), text)
