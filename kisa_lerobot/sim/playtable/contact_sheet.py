@@ -12,6 +12,17 @@ import numpy as np
 OFFSETS = (-6, -3, 0, 3)
 
 
+def _save(fig, out_png: str | Path, dpi: int) -> Path:
+    """Write the figure as a PNG (its folder made when missing) and free it."""
+    import matplotlib.pyplot as plt
+
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=dpi)
+    plt.close(fig)
+    return out_png
+
+
 def save_contact_sheet(
     dataset_root: str | Path,
     episode: int = 0,
@@ -47,11 +58,7 @@ def save_contact_sheet(
                 ax.set_ylabel(name, fontsize=8)
     fig.suptitle(f"episode {episode}: {ep.task}", fontsize=8, wrap=True)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=100)
-    plt.close(fig)
-    return out_png
+    return _save(fig, out_png, dpi=100)
 
 
 def save_level_sheet(
@@ -94,11 +101,7 @@ def save_level_sheet(
             env.close()
     fig.suptitle(f"Playtable variation levels, embodiment {embodiment!r} (columns share a seed)", fontsize=9)
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=90)
-    plt.close(fig)
-    return out_png
+    return _save(fig, out_png, dpi=90)
 
 
 def save_dataset_sheet(
@@ -141,8 +144,4 @@ def save_dataset_sheet(
         fontsize=9,
     )
     fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=90)
-    plt.close(fig)
-    return out_png
+    return _save(fig, out_png, dpi=90)
