@@ -223,23 +223,8 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         vcfg = _ablation_config(tcfg, variant)
         seeds = cfg.seeds if variant == "kisa" else ablation_seeds
         for seed in tqdm(seeds, desc=f"{variant} seeds", disable=not tcfg.loop.progress):
-            template = make_template(
-                vcfg,
-                vision_encoder,
-                text_encoder,
-                data.library,
-                {**data.info, "variant": variant},
-                data.state_stats,
-            )
-            trained = train_kisa(
-                data.train,
-                data.val,
-                text,
-                template,
-                replace(vcfg.loop, seed=int(seed)),
-                output_dir=out / "checkpoints" / f"{variant}_seed{seed}",
-                device=device,
-                peak_search=vcfg.peak_search,
+            trained = train_kisa_variant(
+                vcfg, variant, int(seed), data, text, vision_encoder, text_encoder, out, device
             )
             sims = similarity_curves(trained.module, test, text, device)
             preds = [
@@ -358,6 +343,27 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         encoding="utf-8",
     )
     return {"output_dir": out, "results": results, "plots": plots, "meta": meta}
+
+
+def train_kisa_variant(
+    vcfg, variant: str, seed: int, data, text, vision_encoder, text_encoder, out: Path, device
+):
+    """One seed of KISA (or an ablation variant) trained on the training episodes, its checkpoint
+    under `out/checkpoints/<variant>_seed<seed>`. Shared by kisa-eval's Table 1 / 3 and the
+    multi-split transfer table."""
+    template = make_template(
+        vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}, data.state_stats
+    )
+    return train_kisa(
+        data.train,
+        data.val,
+        text,
+        template,
+        replace(vcfg.loop, seed=seed),
+        output_dir=out / "checkpoints" / f"{variant}_seed{seed}",
+        device=device,
+        peak_search=vcfg.peak_search,
+    )
 
 
 def fit_ft_baseline(ft_cfg: FTConfig, tcfg: TrainConfig, data, text: torch.Tensor, text_dim: int):

@@ -39,17 +39,16 @@ from kisa_lerobot.pipeline.evaluation import (
     _cell,
     _json_default,
     fit_ft_baseline,
+    train_kisa_variant,
 )
 from kisa_lerobot.pipeline.predict import (
     similarity_curves,
     to_native,
 )
 from kisa_lerobot.pipeline.training import (
-    make_template,
     preflight,
     prepare_training_data,
     resolve_device,
-    train_kisa,
 )
 
 METHODS = (("kisa", "KISA"), ("ft", "FT-"), ("uvd", "UVD"), ("kts", "KTS"))
@@ -166,23 +165,8 @@ def run_transfer(cfg, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
     results = {s.name: {k: MethodResult(label, "table2") for k, label in METHODS} for s in splits}
 
     for seed in tqdm(cfg.seeds, desc="KISA seeds", disable=not tcfg.loop.progress):
-        template = make_template(
-            tcfg,
-            vision_encoder,
-            text_encoder,
-            data.library,
-            {**data.info, "variant": "kisa"},
-            data.state_stats,
-        )
-        trained = train_kisa(
-            data.train,
-            data.val,
-            text,
-            template,
-            replace(tcfg.loop, seed=int(seed)),
-            output_dir=out / "checkpoints" / f"kisa_seed{seed}",
-            device=device,
-            peak_search=tcfg.peak_search,
+        trained = train_kisa_variant(
+            tcfg, "kisa", int(seed), data, text, vision_encoder, text_encoder, out, device
         )
         for split in splits:
             sims = similarity_curves(trained.module, split.episodes, text, device)
