@@ -10,7 +10,7 @@ and input size and kept in a model cache folder (``KISA_LEROBOT_MODEL_CACHE``, d
 Backends: ``torch`` (eager, any device), ``onnxruntime`` (the default on the CPU; needs
 ``onnxruntime`` and, for the one-time export, ``onnx``), ``openvino`` (optional, ``pip install
 openvino``; reads the same ONNX file). ``auto`` = onnxruntime on the CPU when it is installed, else
-torch. The backend is a runtime choice, not part of an encoder's identity: the features agree with
+torch, with a warning (both are dependencies, so a missing one means an out-of-date environment). The backend is a runtime choice, not part of an encoder's identity: the features agree with
 torch's, so caches and checkpoints stay interchangeable.
 """
 
@@ -47,7 +47,18 @@ def resolve_backend(backend: str, device: torch.device | str) -> str:
         raise ValueError(f"Unknown encoder backend {backend!r}; choose one of {list(BACKENDS)}.")
     cpu = torch.device(device).type == "cpu"
     if backend == "auto":
-        return "onnxruntime" if cpu and _installed("onnxruntime") and _installed("onnx") else "torch"
+        if not cpu:
+            return "torch"
+        missing = [m for m in ("onnxruntime", "onnx") if not _installed(m)]
+        if missing:  # both are dependencies of the package: an environment out of date with uv.lock
+            warnings.warn(
+                f"{' and '.join(missing)} not installed: the vision encoder falls back to eager torch "
+                "(the same features, several times slower on a CPU); run `uv sync` (or pip install "
+                f"{' '.join(missing)}).",
+                stacklevel=2,
+            )
+            return "torch"
+        return "onnxruntime"
     if backend != "torch":
         if not cpu:
             raise ValueError(

@@ -60,3 +60,13 @@ def test_backend_choice_and_errors():
         make_vision_encoder("efficientnet-lite0", image_size=64, backend="tensorrt")
     with pytest.raises(ValueError, match="runs on the CPU only; use backend='torch'"):
         resolve_backend("onnxruntime", "cuda")
+
+
+def test_auto_backend_warns_when_the_runtime_is_missing(monkeypatch):
+    """An environment out of date with uv.lock (no onnxruntime) still embeds, through torch, and says so."""
+    import kisa_lerobot.encoders.runtime as runtime
+
+    real = runtime._installed
+    monkeypatch.setattr(runtime, "_installed", lambda m: m != "onnxruntime" and real(m))
+    with pytest.warns(UserWarning, match="onnxruntime not installed.*run `uv sync`"):
+        assert resolve_backend("auto", "cpu") == "torch"
