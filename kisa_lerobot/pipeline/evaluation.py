@@ -23,6 +23,7 @@ import csv
 import json
 import logging
 import math
+import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,7 @@ from kisa_lerobot.pipeline.predict import (
 from kisa_lerobot.pipeline.training import (
     TrainConfig,
     build_encoders,
+    load_finished,
     make_template,
     preflight,
     prepare_training_data,
@@ -112,6 +114,9 @@ class EvalConfig:
     task_aligned: bool = True
     task_separator: str = ", then "
     overwrite: bool = False
+    # continue an interrupted run in output_dir: each KISA training that finished there with this run's
+    # settings is loaded, not trained again (seeded, so the same weights); the rest is recomputed
+    resume: bool = False
 
 
 @dataclass
@@ -145,6 +150,15 @@ class MethodResult:
             self.confusion = counts if self.confusion is None else self.confusion + counts
 
 
+def check_output_dir(out: Path, cfg: EvalConfig) -> None:
+    """kisa-eval writes into an empty or new output_dir unless told to redo or continue the run there."""
+    if out.exists() and any(out.iterdir()) and not (cfg.overwrite or cfg.resume):
+        raise OutputExistsError(
+            f"{out} already exists; choose another output_dir, pass --resume=true to continue that run "
+            "or --overwrite=true to redo it."
+        )
+
+
 def _mean_row(rows: list[dict[str, float]]) -> dict[str, float]:
     return {k: v["mean"] for k, v in aggregate(rows).items()}
 
@@ -175,8 +189,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         raise ConfigError("ablation_seeds is empty; give at least one seed, or ablations='[]' to skip them.")
     ablation_seeds = list(cfg.seeds if cfg.ablation_seeds is None else cfg.ablation_seeds)
     out = Path(cfg.output_dir)
-    if out.exists() and any(out.iterdir()) and not cfg.overwrite:
-        raise OutputExistsError(f"{out} already exists; choose another output_dir or pass --overwrite=true.")
+    check_output_dir(out, cfg)
     preflight(cfg.train, cfg.test_root)
     out.mkdir(parents=True, exist_ok=True)
     tcfg = cfg.train
@@ -224,7 +237,7 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
         seeds = cfg.seeds if variant == "kisa" else ablation_seeds
         for seed in tqdm(seeds, desc=f"{variant} seeds", disable=not tcfg.loop.progress):
             trained = train_kisa_variant(
-                vcfg, variant, int(seed), data, text, vision_encoder, text_encoder, out, device
+                vcfg, variant, int(seed), data, text, vision_encoder, text_encoder, out, device, cfg.resume
             )
             sims = similarity_curves(trained.module, test, text, device)
             preds = [
@@ -346,21 +359,31 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
 
 
 def train_kisa_variant(
-    vcfg, variant: str, seed: int, data, text, vision_encoder, text_encoder, out: Path, device
+    vcfg, variant: str, seed: int, data, text, vision_encoder, text_encoder, out: Path, device, resume=False
 ):
     """One seed of KISA (or an ablation variant) trained on the training episodes, its checkpoint
     under `out/checkpoints/<variant>_seed<seed>`. Shared by kisa-eval's Table 1 / 3 and the
-    multi-split transfer table."""
+    multi-split transfer table. ``resume``: a training that finished there with the same settings is
+    loaded instead (an unfinished one is trained again from the start, as early stopping keeps its
+    best weights in memory only)."""
     template = make_template(
         vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}, data.state_stats
     )
+    loop = replace(vcfg.loop, seed=seed)
+    ckpt_dir = out / "checkpoints" / f"{variant}_seed{seed}"
+    if resume:
+        done = load_finished(ckpt_dir, template, loop, len(data.train), len(data.val), device)
+        if done is not None:
+            log.info("Reusing the finished training in %s", ckpt_dir)
+            return done
+        shutil.rmtree(ckpt_dir, ignore_errors=True)
     return train_kisa(
         data.train,
         data.val,
         text,
         template,
-        replace(vcfg.loop, seed=seed),
-        output_dir=out / "checkpoints" / f"{variant}_seed{seed}",
+        loop,
+        output_dir=ckpt_dir,
         device=device,
         peak_search=vcfg.peak_search,
     )

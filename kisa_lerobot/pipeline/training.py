@@ -317,6 +317,53 @@ def train_kisa(
     return TrainResult(module, final, history, step)
 
 
+# what a finished checkpoint must share with a run for that run to use it instead of training
+_SAME_SETTINGS = (
+    "vision_encoder",
+    "text_encoder",
+    "camera_key",
+    "state_keys",
+    "state_stats",
+    "sampling",
+    "skill_library_sha256",
+    "temporal",
+    "loss",
+)
+
+
+def load_finished(
+    output_dir: str | Path,
+    template: KisaCheckpoint,
+    loop: LoopConfig,
+    train_episodes: int,
+    val_episodes: int,
+    device: str | torch.device = "cpu",
+) -> TrainResult | None:
+    """The training ``train_kisa`` finished in ``output_dir`` with these settings (its
+    ``history.json`` is written last), or None when it never finished. Seeded training gives the
+    same weights again, so an interrupted evaluation continues from what it had finished; a
+    finished run with other settings is an error, never silently reused."""
+    out_dir = Path(output_dir)
+    if not (out_dir / "history.json").is_file():
+        return None
+    prev = load_checkpoint(out_dir)
+    want, have = template.config_dict(), prev.config_dict()
+    differ = [
+        k
+        for k in _SAME_SETTINGS
+        if json.dumps(want[k], sort_keys=True) != json.dumps(have[k], sort_keys=True)
+    ]
+    run = {**asdict(loop), "train_episodes": train_episodes, "val_episodes": val_episodes}
+    differ += [k for k, v in run.items() if k != "progress" and prev.train.get(k) != v]
+    if differ:
+        raise CheckpointMismatchError(
+            f"{out_dir} holds a KISA training with other settings ({', '.join(differ)}); pass "
+            "--overwrite=true to train again, or choose another output_dir."
+        )
+    history = json.loads((out_dir / "history.json").read_text(encoding="utf-8"))
+    return TrainResult(prev.build_module(device), prev, history, prev.step)
+
+
 def _check_resumable(prev: KisaCheckpoint, template: KisaCheckpoint) -> None:
     if prev.vision.id != template.vision.id or prev.text.id != template.text.id:
         raise CheckpointMismatchError(

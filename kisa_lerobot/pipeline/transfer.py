@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from kisa_lerobot.baselines.kts import kts_segment
 from kisa_lerobot.baselines.uvd import uvd_segment
-from kisa_lerobot.cli import ConfigError, OutputExistsError
+from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.metrics import mirror_partners
 from kisa_lerobot.model.inference import segment_from_similarity
 from kisa_lerobot.pipeline.checkpoint import check_library
@@ -38,6 +38,7 @@ from kisa_lerobot.pipeline.evaluation import (
     MethodResult,
     _cell,
     _json_default,
+    check_output_dir,
     fit_ft_baseline,
     train_kisa_variant,
 )
@@ -142,8 +143,7 @@ def run_transfer(cfg, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
         )
     preflight(cfg.train, *(str(r) for _, r in roots))  # roots and camera keys, before any encoder loads
     out = Path(cfg.output_dir)
-    if out.exists() and any(out.iterdir()) and not cfg.overwrite:
-        raise OutputExistsError(f"{out} already exists; choose another output_dir or pass --overwrite=true.")
+    check_output_dir(out, cfg)
     out.mkdir(parents=True, exist_ok=True)
     tcfg = cfg.train
     if tcfg.torch_threads:
@@ -166,7 +166,7 @@ def run_transfer(cfg, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
 
     for seed in tqdm(cfg.seeds, desc="KISA seeds", disable=not tcfg.loop.progress):
         trained = train_kisa_variant(
-            tcfg, "kisa", int(seed), data, text, vision_encoder, text_encoder, out, device
+            tcfg, "kisa", int(seed), data, text, vision_encoder, text_encoder, out, device, cfg.resume
         )
         for split in splits:
             sims = similarity_curves(trained.module, split.episodes, text, device)

@@ -107,6 +107,47 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
         run_evaluation(cfg, vision, text)
 
 
+def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, text, tmp_path):
+    """An interrupted kisa-eval continues with --resume: finished KISA trainings are loaded, not
+    trained again, an unfinished one is trained again, and the tables come out the same; a finished
+    training with other settings is refused."""
+    from dataclasses import replace
+
+    from kisa_lerobot.pipeline.checkpoint import CheckpointMismatchError
+
+    tcfg = small_train_config(labelled[3], tmp_path / "unused", tmp_path / "cache", steps=8)
+    cfg = EvalConfig(
+        test_root=str(test_split),
+        output_dir=str(tmp_path / "eval"),
+        train=tcfg,
+        seeds=[0, 1],
+        ablations=[],
+        ft=FTConfig(width=32, steps=8, lr=3e-3, batch_frames=64),
+        max_plots=0,
+        task_aligned=False,
+    )
+    run_evaluation(cfg, vision, text)
+    first = json.loads((tmp_path / "eval" / "results.json").read_text())["methods"]
+    ckpts = tmp_path / "eval" / "checkpoints"
+    stamps = {p.name: (p / "model.safetensors").stat().st_mtime_ns for p in ckpts.iterdir()}
+    # interrupted while seed 1 trained: its history.json (written last) is missing, no tables yet
+    (ckpts / "kisa_seed1" / "history.json").unlink()
+    for name in ("results.json", "table.md", "table.csv"):
+        (tmp_path / "eval" / name).unlink()
+    with pytest.raises(FileExistsError, match="--resume=true"):
+        run_evaluation(cfg, vision, text)
+    run_evaluation(replace(cfg, resume=True), vision, text)
+    again = json.loads((tmp_path / "eval" / "results.json").read_text())["methods"]
+    assert (ckpts / "kisa_seed0" / "model.safetensors").stat().st_mtime_ns == stamps["kisa_seed0"]
+    assert (ckpts / "kisa_seed1" / "model.safetensors").stat().st_mtime_ns != stamps["kisa_seed1"]
+    assert (ckpts / "kisa_seed1" / "history.json").is_file()
+    for method in ("kisa", "ft", "uvd", "kts"):
+        assert again[method]["per_seed"] == first[method]["per_seed"], method
+    other = replace(cfg, resume=True, train=replace(tcfg, width=16))
+    with pytest.raises(CheckpointMismatchError, match="kisa_seed0 holds a KISA training with other settings"):
+        run_evaluation(other, vision, text)
+
+
 def test_command_configs_parse():
     t = draccus.parse(TrainConfig, args=["--dataset_root=d", "--loop.steps=7", "--loss.use_monotonic=false"])
     assert (
