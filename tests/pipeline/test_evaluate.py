@@ -29,17 +29,20 @@ def test_split(tmp_path_factory):
     return write_annotated_dataset(src, truth, lib, root / "labelled")
 
 
-def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text, tmp_path):
-    tcfg = small_train_config(labelled[3], tmp_path / "unused", tmp_path / "cache", steps=8)
-    cfg = EvalConfig(
+def small_eval_config(labelled, test_split, tmp_path, **kw) -> EvalConfig:
+    """kisa-eval with 8 KISA and FT- steps of a tiny model on the 3-episode test split."""
+    return EvalConfig(
         test_root=str(test_split),
         output_dir=str(tmp_path / "eval"),
-        train=tcfg,
+        train=small_train_config(labelled[3], tmp_path / "unused", tmp_path / "cache", steps=8),
         seeds=[0, 1],
-        ablation_seeds=[1],
         ft=FTConfig(width=32, steps=8, lr=3e-3, batch_frames=64),
-        max_plots=2,
+        **kw,
     )
+
+
+def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text, tmp_path):
+    cfg = small_eval_config(labelled, test_split, tmp_path, ablation_seeds=[1], max_plots=2)
     out = run_evaluation(cfg, vision, text)
     md = (tmp_path / "eval" / "table.md").read_text()
     assert "## Table 1" in md and "## Table 3" in md
@@ -115,17 +118,7 @@ def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, 
 
     from kisa_lerobot.pipeline.checkpoint import CheckpointMismatchError
 
-    tcfg = small_train_config(labelled[3], tmp_path / "unused", tmp_path / "cache", steps=8)
-    cfg = EvalConfig(
-        test_root=str(test_split),
-        output_dir=str(tmp_path / "eval"),
-        train=tcfg,
-        seeds=[0, 1],
-        ablations=[],
-        ft=FTConfig(width=32, steps=8, lr=3e-3, batch_frames=64),
-        max_plots=0,
-        task_aligned=False,
-    )
+    cfg = small_eval_config(labelled, test_split, tmp_path, ablations=[], max_plots=0, task_aligned=False)
     run_evaluation(cfg, vision, text)
     first = json.loads((tmp_path / "eval" / "results.json").read_text())["methods"]
     ckpts = tmp_path / "eval" / "checkpoints"
@@ -143,7 +136,7 @@ def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, 
     assert (ckpts / "kisa_seed1" / "history.json").is_file()
     for method in ("kisa", "ft", "uvd", "kts"):
         assert again[method]["per_seed"] == first[method]["per_seed"], method
-    other = replace(cfg, resume=True, train=replace(tcfg, width=16))
+    other = replace(cfg, resume=True, train=replace(cfg.train, width=16))
     with pytest.raises(CheckpointMismatchError, match="kisa_seed0 holds a KISA training with other settings"):
         run_evaluation(other, vision, text)
 
