@@ -12,11 +12,15 @@ The demos of ``--train_roots`` are taken in order (root by root, episode by epis
 ``kisa-playtable-demos`` every root is its own seed stream and episode i of a stream is always the
 same demo, so the size-N set is exactly the first N demos, a subset of every larger set.
 
-    .venv/bin/python benchmarks/learning_curve.py \\
-        --train_roots='[/work/data/h18/chunk_00/train,/work/data/h18/chunk_01/train]' \\
-        --val_root=/work/data/h18/val/test --test_root=/work/data/h18/test/test \\
-        --sizes='[25,50,100,200]' --output_dir=benchmarks/learning_curve \\
-        --train.cache_dir=/work/data/h18/cache
+The committed curve (``benchmarks/learning_curve/``; the splits' ``kisa-playtable-demos`` commands
+are in docs/results.md); its ``kisa+state`` rows come from the same command with
+``--methods='[kisa]' --train.state_keys=observation.state``:
+
+    .venv/bin/python benchmarks/learning_curve.py --train_roots='[/work/data/s3/train300]' \\
+        --val_root=/work/data/s3/val/test --test_root=/work/data/s3/test/test \\
+        --sizes='[100,300]' --methods='[kisa,probe,ft]' --output_dir=benchmarks/learning_curve \\
+        --train.cache_dir=/work/data/s3/cache --train.torch_threads=1 --train.loop.steps=1200 \\
+        --train.loop.val_every=100 --train.loop.patience=3 --probe.steps=1500 --probe.patience=3
 
 With ``--train.state_keys=observation.state`` KISA and the probe also read the robot's state (FT- stays
 vision only); those runs are written as ``<method>+state`` beside the vision-only ones, so one output
