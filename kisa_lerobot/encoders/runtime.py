@@ -10,7 +10,8 @@ and input size and kept in a model cache folder (``KISA_LEROBOT_MODEL_CACHE``, d
 Backends: ``torch`` (eager, any device), ``onnxruntime`` (the default on the CPU; needs
 ``onnxruntime`` and, for the one-time export, ``onnx``), ``openvino`` (optional, ``pip install
 openvino``; reads the same ONNX file). ``auto`` = onnxruntime on the CPU when it is installed, else
-torch, with a warning (both are dependencies, so a missing one means an out-of-date environment). The backend is a runtime choice, not part of an encoder's identity: the features agree with
+torch with a warning (both are dependencies, so a missing one means an out-of-date environment).
+The backend is a runtime choice, not part of an encoder's identity: the features agree with
 torch's, so caches and checkpoints stay interchangeable.
 """
 

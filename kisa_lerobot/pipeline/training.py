@@ -360,8 +360,7 @@ def load_finished(
             f"{out_dir} holds a KISA training with other settings ({', '.join(differ)}); pass "
             "--overwrite=true to train again, or choose another output_dir."
         )
-    history = json.loads((out_dir / "history.json").read_text(encoding="utf-8"))
-    return TrainResult(prev.build_module(device), prev, history, prev.step)
+    return TrainResult(prev.build_module(device), prev, list(prev.train.get("history", [])), prev.step)
 
 
 def _check_resumable(prev: KisaCheckpoint, template: KisaCheckpoint) -> None:
