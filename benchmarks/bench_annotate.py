@@ -60,16 +60,19 @@ def make_dataset(root: Path, episodes: int, workers: int) -> Path:
 def make_checkpoint(dataset_root: Path, out: Path, camera_key: str, image_size: int) -> Path:
     import torch
 
-    from kisa_lerobot.data import read_skill_library
+    from kisa_lerobot.data import open_dataset, read_skill_library
+    from kisa_lerobot.data.state import state_statistics
     from kisa_lerobot.encoders import make_text_encoder, make_vision_encoder
     from kisa_lerobot.model.temporal import TemporalModule
     from kisa_lerobot.pipeline.checkpoint import save_checkpoint
     from kisa_lerobot.pipeline.training import TrainConfig, make_template
 
-    cfg = TrainConfig(camera_key=camera_key, image_size=image_size)
+    cfg = TrainConfig(camera_key=camera_key, image_size=image_size)  # kisa-train's other defaults
     vision, text = make_vision_encoder(image_size=image_size), make_text_encoder()
     library = read_skill_library(dataset_root)
-    ckpt = make_template(cfg, vision, text, library, {"note": "untrained weights (benchmark)"})
+    mean, std = state_statistics(open_dataset(None, root=dataset_root), cfg.state_keys)
+    stats = {"mean": mean.tolist(), "std": std.tolist()}
+    ckpt = make_template(cfg, vision, text, library, {"note": "untrained weights (benchmark)"}, stats)
     ckpt.text_embeddings = text.encode_texts(list(library.texts))
     torch.manual_seed(0)
     return save_checkpoint(out, ckpt, TemporalModule(ckpt.temporal))

@@ -47,7 +47,6 @@ import torch
 from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
 from kisa_lerobot.baselines.probe import ProbeConfig, SkillProbe
 from kisa_lerobot.metrics import aggregate, mirror_partners
-from kisa_lerobot.model.losses import LossConfig
 from kisa_lerobot.pipeline.predict import (
     prediction_metrics,
     segment_from_similarity,
@@ -64,15 +63,9 @@ REPORTED = ("strict_f1_100", "f1_100", "strict_mae_100", "mae_100", "number_erro
 
 
 def _default_train() -> TrainConfig:
-    """The best measured library-wide KISA settings (docs/results.md, issue 4), trained to convergence."""
-    return TrainConfig(
-        camera_key="observation.images.static+observation.images.gripper",
-        width=128,
-        motion=True,
-        loss=LossConfig(alpha=1.0, use_history_negatives=False, use_reversal_negatives=False),
-        loop=LoopConfig(steps=4000, batch_size=16, lr=1e-3, val_every=100, patience=5, save_every=10**9),
-        cache_dir="outputs/kisa/embedding_cache",
-    )
+    """kisa-train's defaults (the best measured library-wide settings), vision only: the curve's
+    ``+state`` runs add ``--train.state_keys=observation.state``; no intermediate checkpoints."""
+    return TrainConfig(state_keys=None, loop=LoopConfig(save_every=10**9))
 
 
 @dataclass
@@ -399,19 +392,11 @@ def _fmt(v) -> str:
 
 
 def parse_config(args: list[str]) -> CurveConfig:
-    """``CurveConfig`` from ``--group.field=value`` flags over the curve's own defaults. A flag of a
-    nested group (``--train.loop.steps``) would otherwise rebuild that group from its class's
-    defaults (draccus ignores a ``default_factory``), silently dropping the curve's KISA settings;
-    so the defaults go in as a config file and the flags override them."""
-    import tempfile
+    """``CurveConfig`` from ``--group.field=value`` flags over the curve's own defaults
+    (``kisa_lerobot.cli.parse_config``: a nested flag keeps the group's other defaults)."""
+    from kisa_lerobot.cli import parse_config as parse
 
-    import draccus
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "defaults.yaml"
-        with open(path, "w") as fh:
-            draccus.dump(CurveConfig(), fh)
-        return draccus.parse(CurveConfig, config_path=path, args=args)
+    return parse(CurveConfig, args, "learning_curve")
 
 
 def main() -> None:

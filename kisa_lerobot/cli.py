@@ -75,15 +75,29 @@ def describe(error: BaseException) -> str | None:
 
 
 def parse_config(config_class: type, args: Sequence[str], prog: str):
-    """``draccus.parse`` whose failures are :class:`UsageError` (or the config's own user error)."""
+    """``draccus.parse`` whose failures are :class:`UsageError` (or the config's own user error).
+
+    The flags apply on top of ``config_class()``: its defaults go in as a config file. Parsed alone,
+    a flag of a nested group (``--loss.alpha=0.5``) would rebuild that group from its class's
+    defaults (draccus ignores a field's ``default_factory``), silently dropping the command's own
+    settings of the group's other fields.
+    """
     import argparse
+    import tempfile
+    from pathlib import Path
 
     import draccus
     from draccus.utils import DecodingError, DraccusException
 
     hint = f"`{prog} --help` lists the flags"
     try:
-        return draccus.parse(config_class, args=list(args), prog=prog, exit_on_error=False)
+        with tempfile.TemporaryDirectory() as tmp:
+            defaults = Path(tmp) / "defaults.yaml"
+            with open(defaults, "w") as fh:
+                draccus.dump(config_class(), fh)
+            return draccus.parse(
+                config_class, config_path=defaults, args=list(args), prog=prog, exit_on_error=False
+            )
     except DecodingError as e:
         path = ".".join(str(p) for p in e.key_path)
         raise UsageError(f"--{path}: {e.message}; {hint}") from e

@@ -61,8 +61,8 @@ def check_state_keys(dataset, state_keys: str | None, what: str = "state_keys") 
     if missing:
         raise StateKeyError(
             f"Dataset {dataset.repo_id} has no float feature {missing} ({what}={state_keys!r}); its 1-D float "
-            f"features are {sorted(available)}. Use a checkpoint trained on features this dataset has "
-            "(or vision only), or add the feature to the dataset."
+            f"features are {sorted(available)}. Train on features this dataset has (--state_keys=a+b), "
+            "or vision only (--state_keys=null), or use a checkpoint trained that way."
         )
     for k in keys:
         if k in LEAKY_STATE_KEYS:

@@ -35,7 +35,7 @@ Total = contrastive + ``alpha`` * monotonic (alpha 0.1, paper Table 7).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -47,7 +47,8 @@ from kisa_lerobot.model.temporal import PrefixCache, TemporalModule
 
 @dataclass
 class LossConfig:
-    """Weights, flags (the paper's Table 3 ablations) and sampling sizes of the KISA loss.
+    """Weights, flags (the paper's Table 3 ablations) and sampling sizes of the KISA loss. The class
+    defaults are the paper's loss; ``kisa-train`` defaults to :func:`library_wide_loss`.
 
     ``temperature`` 0.1 keeps cosine logits in [-10, 10]. ``anchors_per_episode`` and
     ``history_negatives`` bound the re-encoding cost: each anchor re-encodes up to
@@ -81,6 +82,20 @@ class LossConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def library_wide_loss() -> LossConfig:
+    """``kisa-train``'s loss: the contrastive term with wrong-skill negatives only and the monotonic
+    term at weight 1. Without instruction this scored above the paper's loss on the Playtable
+    validation splits (docs/results.md, issue 18), at a fraction of the cost per step: each history
+    or reversal negative re-encodes a spliced sequence."""
+    return LossConfig(alpha=1.0, use_history_negatives=False, use_reversal_negatives=False)
+
+
+def paper_loss(config: LossConfig) -> LossConfig:
+    """``config`` with the paper's weights and negatives (alpha 0.1, history and reversal negatives
+    on); its sampling sizes are kept."""
+    return replace(config, alpha=0.1, use_history_negatives=True, use_reversal_negatives=True)
 
 
 def monotonic_targets(batch: EpisodeBatch, visual_dim: int | None = None) -> Tensor:

@@ -42,6 +42,7 @@ from kisa_lerobot.encoders.embed import split_camera_key
 from kisa_lerobot.metrics import aggregate, confusion_counts, mirror_partners
 from kisa_lerobot.model.chain_alignment import ChainAlignConfig, DurationPrior, align_chain, parse_chain
 from kisa_lerobot.model.inference import segment_from_similarity
+from kisa_lerobot.model.losses import paper_loss
 from kisa_lerobot.pipeline.checkpoint import check_library
 from kisa_lerobot.pipeline.predict import (
     prediction_metrics,
@@ -63,10 +64,12 @@ from kisa_lerobot.pipeline.training import (
 log = logging.getLogger(__name__)
 
 ALIGNED_ENCODERS = {"clip", "liv"}  # vision + text towers trained into one space
-ABLATIONS = ("no_monotonic", "no_history_negatives", "no_temporal_module")
+# the default set; "no_history_negatives" also exists, for a training that has them (the paper's loss)
+ABLATIONS = ("no_monotonic", "paper_loss", "no_temporal_module")
 ABLATION_LABELS = {
     "kisa": "KISA (full)",
     "no_monotonic": "w/o monotonic alignment",
+    "paper_loss": "paper's loss (+ history and reversal negatives, alpha 0.1)",
     "no_history_negatives": "w/o history negatives (disjoint history + reversal)",
     "no_temporal_module": "w/o temporal module (per-frame MLP, same losses)",
 }
@@ -168,7 +171,15 @@ def _ablation_config(cfg: TrainConfig, name: str) -> TrainConfig:
         return cfg
     if name == "no_monotonic":
         return replace(cfg, loss=replace(cfg.loss, use_monotonic=False))
+    if name == "paper_loss":
+        return replace(cfg, loss=paper_loss(cfg.loss))
     if name == "no_history_negatives":
+        if not (cfg.loss.use_history_negatives or cfg.loss.use_reversal_negatives):
+            raise ConfigError(
+                "Ablation 'no_history_negatives' needs a training with history negatives, and this one "
+                "has none (kisa-train's default loss); compare with the paper's loss instead: "
+                "--ablations='[paper_loss]'."
+            )
         return replace(cfg, loss=replace(cfg.loss, use_history_negatives=False, use_reversal_negatives=False))
     if name == "no_temporal_module":
         return replace(cfg, temporal=False)

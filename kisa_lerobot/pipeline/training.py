@@ -30,7 +30,7 @@ from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.model.batch import EpisodeBatch
 from kisa_lerobot.model.chain_alignment import DurationPrior
 from kisa_lerobot.model.inference import PeakConfig, segment_from_similarity
-from kisa_lerobot.model.losses import LossConfig, kisa_loss
+from kisa_lerobot.model.losses import LossConfig, kisa_loss, library_wide_loss
 from kisa_lerobot.model.lr_schedule import LR_SCHEDULES, lr_factor
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 from kisa_lerobot.pipeline.checkpoint import (
@@ -67,23 +67,25 @@ def resolve_device(device: str) -> torch.device:
 
 @dataclass
 class LoopConfig:
-    """Optimisation settings of ``train_kisa``."""
+    """Optimisation settings of ``train_kisa``: the best measured library-wide settings
+    (docs/results.md, issue 18), trained until the validation score stops improving. The paper's:
+    ``--loop.steps=2000 --loop.batch_size=32 --loop.lr=1e-4 --loop.patience=0``."""
 
-    steps: int = 2000
-    batch_size: int = 32
-    lr: float = 1e-4
+    steps: int = 4000  # an upper bound: early stopping (patience) ends most runs before it
+    batch_size: int = 16
+    lr: float = 1e-3
     # "constant" (paper) or "cosine": decay to 0 over ``steps`` (for short CPU runs)
     lr_schedule: str = "constant"
     weight_decay: float = 2e-5
     seed: int = 0
-    val_every: int = 200
+    val_every: int = 100
     save_every: int = 500
     grad_clip: float = 1.0
     progress: bool = True
     # early stopping: stop once the validation score (mean of strict F1@100 and top-1 at the default
     # peaks, measured every val_every steps) has not improved for this many evaluations, and keep the
     # best evaluated weights; 0 = train all ``steps``
-    patience: int = 0
+    patience: int = 5
 
 
 def validation_score(entry: dict[str, float]) -> float:
@@ -382,7 +384,15 @@ def _check_resumable(prev: KisaCheckpoint, template: KisaCheckpoint) -> None:
 
 @dataclass
 class TrainConfig:
-    """``kisa-train``: train KISA on a LeRobot dataset with ground-truth annotations."""
+    """``kisa-train``: train KISA on a LeRobot dataset with ground-truth annotations.
+
+    The defaults are the best measured library-wide annotator (docs/results.md, issue 18): both
+    Playtable / CALVIN cameras, the frame-to-frame change, the robot's state, width 128, the loss
+    without history and reversal negatives at alpha 1, early stopping. The paper's method:
+    ``--camera_key=observation.images.static --motion=false --state_keys=null --width=256``, the
+    paper's loss (``--loss.alpha=0.1 --loss.use_history_negatives=true
+    --loss.use_reversal_negatives=true``) and loop (see ``LoopConfig``).
+    """
 
     dataset_root: str = "outputs/playtable_demos/train"
     repo_id: str | None = None
@@ -390,7 +400,7 @@ class TrainConfig:
     val_root: str | None = None
     val_fraction: float = 0.2
     # one camera, or several joined with '+' (their embeddings are concatenated per frame)
-    camera_key: str = "observation.images.static"
+    camera_key: str = "observation.images.static+observation.images.gripper"
     # skill library JSON; default: the dataset's meta/skills.json (needed for datasets labelled only
     # with language_persistent subtask rows by other tools)
     skill_library: str | None = None
@@ -406,15 +416,15 @@ class TrainConfig:
     stride: int | None = None
     num_layers: int = 2
     num_heads: int = 4
-    width: int = 256
+    width: int = 128
     dropout: float = 0.1
     temporal: bool = True  # False = the "w/o temporal module" ablation (per-frame MLP)
-    motion: bool = False  # also feed x_i - x_{i-1} to the temporal module
-    # the robot's own state as a second stream: float features of the dataset joined with '+'
-    # (e.g. observation.state), normalised with the training dataset's stats; kisa-annotate reads the
-    # same keys. Never observation.environment_state on Playtable (the task oracle reads it).
-    state_keys: str | None = None
-    loss: LossConfig = field(default_factory=LossConfig)
+    motion: bool = True  # also feed x_i - x_{i-1} to the temporal module (False: the paper's input)
+    # the robot's own state as a second stream: float features of the dataset joined with '+',
+    # normalised with the training dataset's stats; kisa-annotate reads the same keys. null = vision
+    # only (the paper). Never observation.environment_state on Playtable (the task oracle reads it).
+    state_keys: str | None = "observation.state"
+    loss: LossConfig = field(default_factory=library_wide_loss)
     peak: PeakConfig = field(default_factory=PeakConfig)
     peak_search: PeakSearchConfig = field(default_factory=PeakSearchConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)

@@ -16,7 +16,8 @@ from typing import Any
 from kisa_lerobot.cli import ConfigError
 
 ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
-INSTRUCTION_MODES = ("subtask", "chain")  # CALVIN's protocol first: the study's headline mode
+INSTRUCTION_MODES = ("subtask", "chain")
+KISA_LOSSES = ("library_wide", "paper")  # CALVIN's protocol first: the study's headline mode
 
 BASE: dict[str, Any] = dict(
     labelled_episodes=48,
@@ -29,18 +30,22 @@ BASE: dict[str, Any] = dict(
     demo_video_codec="libsvtav1",
     static_size=64,
     demo_workers=2,
-    kisa_steps=150,
+    # kisa-train's defaults (the best measured library-wide annotator), at the quick budget
+    kisa_steps=400,
+    kisa_patience=3,
     kisa_lr=1e-3,
     kisa_lr_schedule="constant",
     kisa_peak_criterion="f1",
-    kisa_batch_size=8,
+    kisa_batch_size=16,
     kisa_width=128,
     kisa_layers=2,
     kisa_heads=4,
     kisa_image_size=64,
     kisa_num_frames=50,
-    kisa_motion=False,
-    kisa_camera_key="observation.images.static",
+    kisa_motion=True,
+    kisa_camera_key="observation.images.static+observation.images.gripper",
+    kisa_state_keys="observation.state",
+    kisa_loss="library_wide",
     align_to_task=True,
     weak_ft_steps=300,
     policy_seeds=3,
@@ -68,8 +73,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         max_tasks=3,
         demo_workers=1,
         kisa_steps=8,
+        kisa_patience=0,
         kisa_lr=3e-3,
         kisa_batch_size=4,
+        kisa_camera_key="observation.images.static",  # no gripper camera to render: a quick test
         kisa_width=32,
         kisa_layers=1,
         kisa_heads=2,
@@ -91,11 +98,16 @@ PRESETS: dict[str, dict[str, Any]] = {
         task_set="all",
         static_size=128,
         kisa_steps=2000,
+        kisa_patience=0,
         kisa_lr=1e-4,
         kisa_batch_size=32,
         kisa_width=256,
         kisa_image_size=112,
         kisa_num_frames=100,
+        kisa_motion=False,
+        kisa_camera_key="observation.images.static",
+        kisa_state_keys="none",
+        kisa_loss="paper",
         weak_ft_steps=2000,
         policy_steps=20000,
         policy_batch_size=128,
@@ -148,6 +160,15 @@ class StudyConfig:
     static_size: int | None = None
     demo_workers: int | None = None
     kisa_steps: int | None = None
+    kisa_patience: int | None = None
+    """KISA's early stopping (kisa-train --loop.patience; validated 10 times per run): the quick preset
+    stops after 3 evaluations without a better validation score; 0 = all kisa_steps (ci, full)."""
+    kisa_loss: str | None = None
+    """'library_wide' (kisa-train's default loss: wrong-skill negatives, monotonic weight 1; the small
+    presets) or 'paper' (+ history and reversal negatives, weight 0.1; the full preset)."""
+    kisa_state_keys: str | None = None
+    """The robot-state features KISA reads beside the cameras (kisa-train --state_keys); 'none' = vision
+    only (the full preset, as in the paper)."""
     kisa_lr: float | None = None
     """AdamW lr of KISA (paper 1e-4; the small presets use more to converge in few steps)."""
     kisa_lr_schedule: str | None = None
@@ -165,13 +186,11 @@ class StudyConfig:
     kisa_num_frames: int | None = None
     kisa_motion: bool | None = None
     """KISA's temporal module also reads each frame's change since the previous one (kisa-train
-    --motion; off in every preset, as in the paper: better labels, no policy gain at the small
-    presets' budget)."""
+    --motion; on in the small presets, off in the full one, as in the paper)."""
     kisa_camera_key: str | None = None
     """The camera(s) KISA and the weak annotator watch; several joined with '+', e.g.
-    "observation.images.static+observation.images.gripper" (the demos then also render the gripper
-    camera; better library-wide labels at some minutes more per run, no policy gain in the small
-    presets)."""
+    "observation.images.static+observation.images.gripper" (the quick preset; the demos then also
+    render the gripper camera); the full preset, as the paper, watches the static camera."""
     align_to_task: bool | None = None
     """KISA and the weak annotator label each policy demo's segments with the skills its chain
     instruction names, in order, and only place the boundaries (kisa-annotate --align_to_task; every
@@ -242,6 +261,8 @@ def resolve(cfg: StudyConfig) -> Resolved:
     from kisa_lerobot.sim.playtable.tasks import task_set
 
     task_set(values["task_set"])  # an unknown --task_set fails before any stage runs
+    if values["kisa_loss"] not in KISA_LOSSES:
+        raise ConfigError(f"--kisa_loss must be one of {list(KISA_LOSSES)}, got {values['kisa_loss']!r}.")
     if values["device"] == "auto":
         import torch
 

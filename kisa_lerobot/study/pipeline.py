@@ -104,10 +104,12 @@ def stage_chains(r: Resolved, root: Path) -> Path:
 
 
 def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
+    from kisa_lerobot.model.losses import library_wide_loss, paper_loss
     from kisa_lerobot.pipeline.predict import PeakSearchConfig
     from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
     steps = r.kisa_steps
+    loss = library_wide_loss()
     return TrainConfig(
         dataset_root=str(demos["labelled_train"]),
         val_root=str(demos["labelled_test"]),
@@ -120,6 +122,8 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
         num_heads=r.kisa_heads,
         width=r.kisa_width,
         motion=r.kisa_motion,
+        state_keys=None if r.kisa_state_keys == "none" else r.kisa_state_keys,
+        loss=paper_loss(loss) if r.kisa_loss == "paper" else loss,
         peak_search=PeakSearchConfig(criterion=r.kisa_peak_criterion),
         loop=LoopConfig(
             steps=steps,
@@ -127,7 +131,8 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
             lr=r.kisa_lr,
             lr_schedule=r.kisa_lr_schedule,
             seed=r.seed,
-            val_every=max(1, steps // 4),
+            val_every=max(1, steps // 10),
+            patience=r.kisa_patience,
             save_every=max(1, steps // 2),
             progress=r.progress,
         ),

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 
 def small_train_config(labelled_root, output_dir, cache_dir, steps=30, lr_schedule="constant", **kw):
+    """A tiny KISA training with the paper's inputs and loss (one camera, no motion or state, history
+    and reversal negatives) and no early stopping, so that every loss term runs; kisa-train's own
+    defaults are tested through its command line (test_training.py)."""
+    from kisa_lerobot.model.losses import LossConfig
     from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
     loop = LoopConfig(
@@ -16,6 +20,7 @@ def small_train_config(labelled_root, output_dir, cache_dir, steps=30, lr_schedu
         val_every=10,
         save_every=1000,
         progress=False,
+        patience=0,
     )
     base = dict(
         dataset_root=str(labelled_root),
@@ -29,6 +34,9 @@ def small_train_config(labelled_root, output_dir, cache_dir, steps=30, lr_schedu
         width=32,
         dropout=0.0,
         val_fraction=0.25,
+        motion=False,
+        state_keys=None,
+        loss=LossConfig(),
         loop=loop,
         device="cpu",
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 
 import draccus
 import matplotlib.image as mpimg
@@ -12,9 +13,11 @@ from pipeline_helpers import small_train_config
 
 from kisa_lerobot.annotate import AnnotateConfig, output_paths
 from kisa_lerobot.baselines.ft import FTConfig
+from kisa_lerobot.cli import ConfigError, parse_config
 from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
-from kisa_lerobot.pipeline.evaluation import EvalConfig, run_evaluation
-from kisa_lerobot.pipeline.training import TrainConfig
+from kisa_lerobot.model.losses import LossConfig, library_wide_loss
+from kisa_lerobot.pipeline.evaluation import ABLATIONS, EvalConfig, _ablation_config, run_evaluation
+from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +58,7 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
         "| Raw efficientnet-lite0 similarity | n/a",
     ):
         assert row in md, row
-    for label in ("w/o monotonic alignment", "w/o history negatives", "w/o temporal module"):
+    for label in ("w/o monotonic alignment", "paper's loss (+ history", "w/o temporal module"):
         assert label in md
     with open(tmp_path / "eval" / "table.csv") as fh:
         rows = {r["method"]: r for r in csv.DictReader(fh)}
@@ -114,7 +117,6 @@ def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, 
     """An interrupted kisa-eval continues with --resume: finished KISA trainings are loaded, not
     trained again, an unfinished one is trained again, and the tables come out the same; a finished
     training with other settings is refused."""
-    from dataclasses import replace
 
     from kisa_lerobot.pipeline.checkpoint import CheckpointMismatchError
 
@@ -142,12 +144,20 @@ def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, 
 
 
 def test_command_configs_parse():
-    t = draccus.parse(TrainConfig, args=["--dataset_root=d", "--loop.steps=7", "--loss.use_monotonic=false"])
-    assert (
-        t.loop.steps == 7 and not t.loss.use_monotonic and t.loop.lr == 1e-4 and t.loop.weight_decay == 2e-5
-    )
-    e = draccus.parse(EvalConfig, args=["--test_root=t", "--train.dataset_root=d", "--seeds=[0,1,2]"])
-    assert e.seeds == [0, 1, 2] and e.train.dataset_root == "d"
+    t = parse_config(TrainConfig, ["--dataset_root=d", "--loop.steps=7", "--loss.use_monotonic=false"], "t")
+    assert t.loop.steps == 7 and not t.loss.use_monotonic and t.loop.weight_decay == 2e-5
+    # a nested flag keeps the command's own settings of the group's other fields (kisa-train's loss is
+    # not LossConfig's class defaults, the paper's)
+    assert t.loss == replace(library_wide_loss(), use_monotonic=False) and t.loss.alpha == 1.0
+    assert draccus.parse(TrainConfig, args=["--loss.use_monotonic=false"]).loss.alpha == 0.1  # why
+    assert parse_config(TrainConfig, ["--state_keys=null"], "t").state_keys is None  # vision only
+    paper = _ablation_config(t, "paper_loss").loss
+    assert paper == replace(LossConfig(), use_monotonic=False)
+    with pytest.raises(ConfigError, match="--ablations='\\[paper_loss\\]'"):
+        _ablation_config(t, "no_history_negatives")
+    e = parse_config(EvalConfig, ["--test_root=t", "--train.loop.patience=2", "--seeds=[0,1,2]"], "e")
+    assert e.seeds == [0, 1, 2] and e.train.loop == replace(LoopConfig(), patience=2)
+    assert e.train.loss == library_wide_loss() and e.ablations == list(ABLATIONS)
     a = draccus.parse(  # lerobot-edit-dataset's names: --repo_id / --root = source, --new_* = the copy
         AnnotateConfig,
         args=["--checkpoint=c", "--root=d", "--new_root=o", "--push_to_hub=true", "--new_repo_id=u/x"],

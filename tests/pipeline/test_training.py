@@ -117,3 +117,30 @@ def test_a_checkpoint_written_before_motion_existed_loads_without_it(trained, tm
     x = torch.randn(1, 11, loaded.temporal.input_dim, generator=torch.Generator().manual_seed(2))
     with torch.no_grad():
         assert torch.equal(loaded.build_module()(x), result.module.eval()(x))
+
+
+def test_kisa_train_defaults_are_the_library_wide_annotator(labelled, tmp_path):
+    """``kisa-train`` with no settings but the data's: the robot state, the motion input, the loss
+    without history negatives, early stopping, and a nested flag that keeps the other defaults."""
+    from kisa_lerobot import train
+    from kisa_lerobot.model.losses import library_wide_loss
+
+    out = tmp_path / "ckpt"
+    train.main(
+        [
+            f"--dataset_root={labelled[3]}",
+            "--camera_key=observation.images.top",  # the synthetic data's one camera
+            "--image_size=64",
+            f"--output_dir={out}",
+            f"--cache_dir={tmp_path / 'cache'}",
+            "--loop.steps=6",
+            "--loop.val_every=2",
+            "--loop.progress=false",
+            "--device=cpu",
+        ]
+    )
+    ckpt = load_checkpoint(out)
+    assert ckpt.state_keys == "observation.state" and ckpt.temporal.state_dim == 4
+    assert ckpt.temporal.motion and ckpt.temporal.width == 128
+    assert ckpt.loss == library_wide_loss()
+    assert ckpt.train["patience"] == 5 and ckpt.train["lr"] == 1e-3 and ckpt.train["batch_size"] == 16

@@ -150,9 +150,20 @@ def test_kisa_camera_key_and_motion_reach_the_demos_and_kisa(tmp_path):
 
     both = "observation.images.static+observation.images.gripper"
     demos = {"labelled_train": tmp_path / "t", "labelled_test": tmp_path / "v"}
-    for camera_key, gripper, motion in ((None, False, None), (both, True, True)):
+    for camera_key, gripper, motion in ((None, False, None), (both, True, False)):
         r = resolve(StudyConfig(preset="ci", kisa_camera_key=camera_key, kisa_motion=motion))
         assert demo_config(r, "labelled", tmp_path, 0, 1, 1).gripper_camera is gripper
         train = kisa_train_config(r, demos, tmp_path / "kisa", tmp_path / "cache")
         assert train.camera_key == (camera_key or "observation.images.static")
-        assert train.motion is bool(motion)  # off in the preset, on when asked
+        assert train.motion is (motion is None)  # on in the preset (kisa-train's default), off when asked
+    # the small presets train kisa-train's library-wide annotator; the full one the paper's
+    from kisa_lerobot.model.losses import LossConfig, library_wide_loss
+
+    quick = kisa_train_config(resolve(StudyConfig()), demos, tmp_path / "kisa", tmp_path / "cache")
+    assert quick.camera_key == both and quick.state_keys == "observation.state" and quick.motion
+    assert quick.loss == library_wide_loss() and quick.loop.patience == 3 and quick.loop.val_every == 40
+    full = kisa_train_config(resolve(StudyConfig(preset="full")), demos, tmp_path / "k", tmp_path / "c")
+    assert full.camera_key == "observation.images.static" and full.state_keys is None and not full.motion
+    assert full.loss == LossConfig() and full.loop.patience == 0
+    with pytest.raises(ValueError, match="--kisa_loss must be one of"):
+        resolve(StudyConfig(kisa_loss="best"))
