@@ -189,15 +189,25 @@ def stage_kisa(r: Resolved, root: Path, demos: dict[str, Path], enc: Encoders) -
     return Path(run_stage(Stage("kisa", d, conf), work)["checkpoint"])
 
 
-def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, dict[int, Path]]:
-    """d. Every (method, seed) with lerobot-train; finished runs are skipped."""
+def stage_policies(
+    r: Resolved,
+    root: Path,
+    data: dict[str, dict],
+    methods: list[str] | None = None,
+    extra_args: tuple[str, ...] = (),
+    folder: str = "policies",
+) -> dict[str, dict[int, Path]]:
+    """d. Every (method, seed) with lerobot-train under ``root / folder``; finished runs are skipped.
+    ``extra_args`` (more lerobot-train flags, e.g. ``--policy.*``) go to every run: the A/Bs of
+    ``recipes/ab_lisa_vq.py``."""
     from kisa_lerobot.study.policy_training import METHODS, PolicyRun, train_runs, train_runs_warm
 
-    runs, stages, out = [], {}, {m: {} for m in r.methods}
-    for m in r.methods:
+    methods = list(methods or r.methods)
+    runs, stages, out = [], {}, {m: {} for m in methods}
+    for m in methods:
         variant = data[METHODS[m][2]]
         for seed in range(r.policy_seeds):
-            d = root / "policies" / m / f"seed{seed}"
+            d = root / folder / m / f"seed{seed}"
             run = PolicyRun(
                 method=m,
                 seed=seed,
@@ -216,9 +226,10 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
                 instruction_view=r.lisa_instruction_view,
                 dropout=r.policy_dropout,
                 lr_schedule=r.policy_lr_schedule,
+                extra_args=list(extra_args),
             )
             conf = {"command": run.command()[1:]}
-            stage = Stage(f"policies/{m}/seed{seed}", d, conf)
+            stage = Stage(f"{folder}/{m}/seed{seed}", d, conf)
             out[m][seed] = run.pretrained_dir
             if stage.is_done():
                 print(f"[skip] {stage.name}: done ({d})")
@@ -239,9 +250,11 @@ def stage_policies(r: Resolved, root: Path, data: dict[str, dict]) -> dict[str, 
     return out
 
 
-def stage_eval(r: Resolved, root: Path, chains_path: Path, ckpts: dict[str, dict[int, Path]]) -> dict:
+def stage_eval(
+    r: Resolved, root: Path, chains_path: Path, ckpts: dict[str, dict[int, Path]], folder: str = "eval"
+) -> dict:
     """e. Every checkpoint on the same chains and env seeds, in each instruction mode, one vector env
-    per mode: ``{mode: {method: {seed: result.json}}}``."""
+    per mode, under ``root / folder``: ``{mode: {method: {seed: result.json}}}``."""
     from kisa_lerobot.study.rollout import evaluate_checkpoint, load_chains, make_rollout_env
 
     chains = load_chains(chains_path)
@@ -250,7 +263,7 @@ def stage_eval(r: Resolved, root: Path, chains_path: Path, ckpts: dict[str, dict
         todo, files[mode] = [], {m: {} for m in ckpts}
         for m, per_seed in ckpts.items():
             for seed, ckpt in per_seed.items():
-                d = root / "eval" / mode / m / f"seed{seed}"
+                d = root / folder / mode / m / f"seed{seed}"
                 conf = {
                     "checkpoint": str(ckpt),
                     "chains": str(chains_path),
@@ -258,7 +271,7 @@ def stage_eval(r: Resolved, root: Path, chains_path: Path, ckpts: dict[str, dict
                     "env_seed": r.eval_seed,
                     "instruction_mode": mode,
                 }
-                stage = Stage(f"eval/{mode}/{m}/seed{seed}", d, conf)
+                stage = Stage(f"{folder}/{mode}/{m}/seed{seed}", d, conf)
                 files[mode][m][seed] = d / "result.json"
                 if stage.is_done():
                     print(f"[skip] {stage.name}: done")

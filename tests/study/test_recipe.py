@@ -15,7 +15,10 @@ MODES = ["subtask", "chain"]
 
 
 def _stage_dirs(root):
-    return sorted(p.parent for p in root.rglob("stage_config.json"))
+    """The study's stages (not those of recipes/ab_lisa_vq.py, which test_ab_lisa_vq.py adds here)."""
+    return sorted(
+        p.parent for p in root.rglob("stage_config.json") if "ab_lisa_vq" not in p.relative_to(root).parts
+    )
 
 
 def test_recipe_produces_table_plot_and_records_every_stage(study_run):
