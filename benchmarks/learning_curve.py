@@ -14,13 +14,23 @@ same demo, so the size-N set is exactly the first N demos, a subset of every lar
 
 The committed curve (``benchmarks/learning_curve/``; the splits' ``kisa-playtable-demos`` commands
 are in docs/results.md); its ``kisa+state`` rows come from the same command with
-``--methods='[kisa]' --train.state_keys=observation.state``:
+``--methods='[kisa]' --train.state_keys=observation.state``. The 100 / 300 points:
 
     .venv/bin/python benchmarks/learning_curve.py --train_roots='[/work/data/s3/train300]' \\
         --val_root=/work/data/s3/val/test --test_root=/work/data/s3/test/test \\
         --sizes='[100,300]' --methods='[kisa,probe,ft]' --output_dir=benchmarks/learning_curve \\
         --train.cache_dir=/work/data/s3/cache --train.torch_threads=1 --train.loop.steps=1200 \\
         --train.loop.val_every=100 --train.loop.patience=3 --probe.steps=1500 --probe.patience=3
+
+The 1000 point (the same splits regenerated from their seeds, ten 100-demo training chunks; a
+3000-step cap that early stopping never reached):
+
+    .venv/bin/python benchmarks/learning_curve.py \\
+        --train_roots='[/work/data/s4/chunk_00/train,...,/work/data/s4/chunk_09/train]' \\
+        --val_root=/work/data/s4/val/test --test_root=/work/data/s4/test/test \\
+        --sizes='[100,300,1000]' --methods='[kisa,probe,ft]' --output_dir=benchmarks/learning_curve \\
+        --train.cache_dir=/work/data/s4/cache --train.torch_threads=1 --train.loop.steps=3000 \\
+        --train.loop.val_every=100 --train.loop.patience=3 --probe.steps=3000 --probe.patience=3
 
 With ``--train.state_keys=observation.state`` KISA and the probe also read the robot's state (FT- stays
 vision only); those runs are written as ``<method>+state`` beside the vision-only ones, so one output
