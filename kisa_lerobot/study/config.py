@@ -16,8 +16,8 @@ from typing import Any
 from kisa_lerobot.cli import ConfigError
 
 ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
-INSTRUCTION_MODES = ("subtask", "chain")
-KISA_LOSSES = ("library_wide", "paper")  # CALVIN's protocol first: the study's headline mode
+INSTRUCTION_MODES = ("subtask", "chain")  # CALVIN's protocol first: the study's headline mode
+KISA_LOSSES = ("library_wide", "paper")  # kisa-train's default loss, or the paper's
 
 BASE: dict[str, Any] = dict(
     labelled_episodes=48,

@@ -149,7 +149,7 @@ def test_command_configs_parse():
     # a nested flag keeps the command's own settings of the group's other fields (kisa-train's loss is
     # not LossConfig's class defaults, the paper's)
     assert t.loss == replace(library_wide_loss(), use_monotonic=False) and t.loss.alpha == 1.0
-    assert draccus.parse(TrainConfig, args=["--loss.use_monotonic=false"]).loss.alpha == 0.1  # why
+    assert draccus.parse(TrainConfig, args=["--loss.use_monotonic=false"]).loss.alpha == 0.1  # bare draccus
     assert parse_config(TrainConfig, ["--state_keys=null"], "t").state_keys is None  # vision only
     paper = _ablation_config(t, "paper_loss").loss
     assert paper == replace(LossConfig(), use_monotonic=False)
