@@ -55,8 +55,11 @@ import numpy as np
 import torch
 
 from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
+from kisa_lerobot.baselines.kts import KTSConfig, kts_segment
 from kisa_lerobot.baselines.probe import ProbeConfig, SkillProbe
+from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
 from kisa_lerobot.metrics import aggregate, mirror_partners
+from kisa_lerobot.model.refiner import RefinerConfig
 from kisa_lerobot.pipeline.predict import (
     prediction_metrics,
     segment_from_similarity,
@@ -64,10 +67,19 @@ from kisa_lerobot.pipeline.predict import (
     similarity_curves,
     to_native,
 )
+from kisa_lerobot.pipeline.refinement import fit_refiner
 from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
-METHODS = ("kisa", "ft", "probe")
-LABELS = {"kisa": "KISA", "ft": "FT-", "probe": "supervised causal probe (ceiling of the features)"}
+METHODS = ("kisa", "ft", "probe", "refiner", "uvd", "kts")
+LABELS = {
+    "kisa": "KISA",
+    "ft": "FT-",
+    "probe": "supervised causal probe (ceiling of the features)",
+    "refiner": "KISA's offline refiner (whole episode)",
+    "uvd": "UVD (unsupervised, names no skills)",
+    "kts": "KTS (unsupervised, names no skills)",
+}
+UNSUPERVISED = ("uvd", "kts")  # no training: the same figures at every size, no top-1
 STATE_SUFFIX = "+state"  # runs whose KISA / probe also read the robot state (--train.state_keys)
 REPORTED = ("strict_f1_100", "f1_100", "strict_mae_100", "mae_100", "number_error", "top1", "mirror_error")
 
@@ -93,6 +105,7 @@ class CurveConfig:
     ft_every: int = 200
     ft_patience: int = 5
     probe: ProbeConfig = field(default_factory=ProbeConfig)
+    refiner: RefinerConfig = field(default_factory=RefinerConfig)
 
 
 def _rows(preds, episodes, mirror_of, with_skills=True) -> list[dict]:
@@ -214,9 +227,28 @@ def run_method(
         )
         info = {"best_step": probe.best_step, "min_run": probe.select_min_run(val, score)}
         preds = [to_native(probe.predict(e), e.indices, e.length) for e in test]
+    elif method in UNSUPERVISED:
+        segment = (
+            (lambda e: uvd_segment(e.embeddings.numpy(), UVDConfig()))
+            if method == "uvd"
+            else (lambda e: kts_segment(e.embeddings.numpy(), KTSConfig()))
+        )
+        preds = [to_native(segment(e), e.indices, e.length) for e in test]
+        info = {"best_step": 0}
+    elif method == "refiner":
+        fitted = fit_refiner(
+            train,
+            val,
+            len(library),
+            replace(cfg.refiner, seed=int(seed)),
+            state_stats,
+            cfg.train.loop.progress,
+        )
+        info = {"best_step": fitted.info["best_step"], "height": fitted.height}
+        preds = [fitted.segment(e) for e in test]
     else:
         raise ValueError(f"Unknown method {method!r}; choose from {list(METHODS)}.")
-    rows = _rows(preds, test, mirror_of)
+    rows = _rows(preds, test, mirror_of, with_skills=method not in UNSUPERVISED)
     long_rows = [r for r, e in zip(rows, test, strict=True) if e.episode_index in long_ids]
     return {"test": _means(rows), "test_long": _means(long_rows) if long_rows else {}, **info}
 
@@ -262,7 +294,8 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
             continue
         for method in cfg.methods:
             for seed in cfg.seeds:
-                name = method + (STATE_SUFFIX if cfg.train.state_keys and method != "ft" else "")
+                reads_state = cfg.train.state_keys and method not in ("ft", *UNSUPERVISED)
+                name = method + (STATE_SUFFIX if reads_state else "")
                 path = out / "runs" / f"{name}_n{n}_s{seed}.json"
                 if path.is_file():
                     continue
@@ -299,7 +332,8 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
                 t = result["test"]
                 print(
                     f"{name} n={n} seed={seed}: strict F1@100 {t['strict_f1_100']:.3f}, F1@100 {t['f1_100']:.3f}, "
-                    f"top-1 {t['top1']:.3f}, best step {result['best_step']}, {result['wall_s']:.0f} s",
+                    f"top-1 {t.get('top1', math.nan):.3f}, best step {result['best_step']}, "
+                    f"{result['wall_s']:.0f} s",
                     flush=True,
                 )
     write_outputs(out)

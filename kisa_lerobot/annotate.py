@@ -17,6 +17,8 @@ Keyframes, per-frame skills and confidence are added as columns, the library and
 episodes; the others are copied as the source has them. Episodes are streamed one at a time.
 ``--align_to_task=true``: where each episode's task lists its subtasks ("open the drawer, then turn on
 the green led"), the segments are those skills in that order and KISA only places their boundaries.
+Otherwise the checkpoint's offline refiner, when it has one, reads each whole episode to place the
+keyframes and name the segments; ``--refine=false`` uses KISA's causal confidence peaks alone.
 
 ``--executor=local --workers=N`` (or ``--executor=slurm --slurm.partition=P``) shards the episodes
 over datatrove (``kisa_lerobot.pipeline.sharded_annotation``); the output is the serial run's.
@@ -54,6 +56,9 @@ class AnnotateConfig(ShardedJobConfig):
     # skills joined by task_separator), placed by the chain alignment instead of confidence peaks
     align_to_task: bool = False
     task_separator: str = ", then "
+    # without align_to_task: the checkpoint's offline refiner (reads the whole episode) places the
+    # keyframes and names the segments; false = KISA's causal confidence peaks (the paper's inference)
+    refine: bool = True
     cache_dir: str | None = None
     overwrite: bool = False
     device: str = "auto"
@@ -114,7 +119,7 @@ def run(cfg: AnnotateConfig) -> Path | None:
 
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
-    annotator = KisaAnnotator.from_pretrained(cfg.checkpoint, device=cfg.device)
+    annotator = KisaAnnotator.from_pretrained(cfg.checkpoint, device=cfg.device, refine=cfg.refine)
     dataset = open_dataset(cfg.repo_id, root=cfg.root)
     return annotator.annotate_dataset(
         dataset,

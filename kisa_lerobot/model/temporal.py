@@ -28,6 +28,10 @@ motion (left / right, push / pull), which globally pooled image features lose. W
 state's change is fed too. Keeping the state inside the per-frame input means the losses' spliced
 histories and reversed clips carry it along unchanged.
 
+``causal=False`` lets every frame attend to the whole episode (a key padding mask then hides the
+padding); only the offline refiner uses it, and ``extend`` refuses it (a cached prefix is only exact
+under causal attention).
+
 The ``temporal=False`` variant is a per-frame MLP with the same input and output, used for the paper's
 "w/o temporal module" ablation (Table 3).
 """
@@ -69,6 +73,9 @@ class TemporalConfig:
     # robot-state features appended after the frame features (0 = vision only) and their MLP's width
     state_dim: int = 0
     state_width: int = 64
+    # False = bidirectional attention (every output sees the whole episode): the offline refiner
+    # (``kisa_lerobot.model.refiner``), never KISA's own module, whose confidence must be causal
+    causal: bool = True
 
     def __post_init__(self) -> None:
         for name in ("input_dim", "text_dim", "width", "ff_mult", "num_heads"):
@@ -130,12 +137,14 @@ def check_padding_mask(padding_mask: Tensor, batch: int, length: int) -> Tensor:
     return lengths
 
 
-class CausalBlock(nn.Module):
-    """Pre-norm block: ``h + attn(LN(h))`` then ``h + FF(LN(h))``; attention is causal."""
+class AttentionBlock(nn.Module):
+    """Pre-norm block: ``h + attn(LN(h))`` then ``h + FF(LN(h))``; attention is causal unless
+    ``causal=False`` (then ``forward`` takes the keys' padding mask)."""
 
-    def __init__(self, width: int, heads: int, ff_mult: int, dropout: float):
+    def __init__(self, width: int, heads: int, ff_mult: int, dropout: float, causal: bool = True):
         super().__init__()
         self.heads = heads
+        self.causal = causal
         self.norm1 = nn.LayerNorm(width)
         self.qkv = nn.Linear(width, 3 * width)
         self.out = nn.Linear(width, width)
@@ -159,11 +168,16 @@ class CausalBlock(nn.Module):
         h = h + self.drop(self.out(rearrange(attended, "b n t d -> b t (n d)")))
         return h + self.drop(self.ff(self.norm2(h)))
 
-    def forward(self, h: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """Full causal pass over [B, T, W]; also returns this layer's keys and values [B, H, T, d]."""
+    def forward(self, h: Tensor, padding_mask: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """Full pass over [B, T, W]; also returns this layer's keys and values [B, H, T, d].
+        ``padding_mask`` [B, T] (True = padding) matters only without the causal mask."""
         q, k, v = self._qkv(h)
         p = self.attn_dropout if self.training else 0.0
-        attended = F.scaled_dot_product_attention(q, k, v, dropout_p=p, is_causal=True)
+        if self.causal:
+            attended = F.scaled_dot_product_attention(q, k, v, dropout_p=p, is_causal=True)
+        else:
+            keys = None if padding_mask is None else ~padding_mask[:, None, None, :]
+            attended = F.scaled_dot_product_attention(q, k, v, attn_mask=keys, dropout_p=p)
         return self._finish(h, attended), k, v
 
     def extend(
@@ -213,7 +227,8 @@ class TemporalModule(nn.Module):
         self.input_proj = nn.Linear(features, c.width)
         if c.temporal:
             self.blocks = nn.ModuleList(
-                CausalBlock(c.width, c.num_heads, c.ff_mult, c.dropout) for _ in range(c.num_layers)
+                AttentionBlock(c.width, c.num_heads, c.ff_mult, c.dropout, c.causal)
+                for _ in range(c.num_layers)
             )
             self.mlp = None
         else:
@@ -283,7 +298,7 @@ class TemporalModule(nn.Module):
         h = self._embed(x, torch.arange(length, device=x.device)[None])
         cache = PrefixCache([], [], x)
         for block in self.blocks:
-            h, k, v = block(h)
+            h, k, v = block(h, padding_mask)
             cache.keys.append(k)
             cache.values.append(v)
         out = self.output_proj(self.output_norm(h))
@@ -296,6 +311,8 @@ class TemporalModule(nn.Module):
         ``prefix_lengths[j]`` frames of batch row ``rows[j]`` of the pass that built ``cache``; the
         appended frames sit at positions ``prefix_lengths[j] + 0..n-1``. Equal (up to float rounding)
         to ``forward`` on the spliced sequence; outputs after a sequence's true end are don't-care."""
+        if not self.config.causal:
+            raise ValueError("extend needs causal attention; this module was built with causal=False.")
         self._check_input(x_new)
         n = x_new.shape[1]
         positions = prefix_lengths[:, None] + torch.arange(n, device=x_new.device)[None]

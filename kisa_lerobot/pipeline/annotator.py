@@ -8,6 +8,10 @@ Per episode: sample frames as in training -> frozen vision encoder -> ONE causal
 temporal module -> cosine to the stored skill-text embeddings -> peaks of the confidence -> one skill
 per segment -> mapped back to native frames. Given the episode's task and ``align_to_task``, the
 segments instead follow the skills the task names, in order (``kisa_lerobot.model.chain_alignment``).
+Without a task, a checkpoint that carries the offline refiner (``kisa_lerobot.model.refiner``; every
+``kisa-train`` run fits one unless ``--refiner.enabled=false``) places the keyframes and names the
+segments from the whole episode instead of the causal confidence peaks; ``refine=False`` keeps the
+peaks (the paper's inference).
 The text encoder is never loaded: the checkpoint carries the library's text embeddings. A dataset is streamed episode by episode (only the small per-frame
 annotation arrays are kept), validated completely, and only then written through the atomic writer,
 so a bad episode leaves nothing half-written.
@@ -37,6 +41,7 @@ from kisa_lerobot.model.chain_alignment import (
     parse_chain,
 )
 from kisa_lerobot.model.inference import segment_from_similarity
+from kisa_lerobot.model.refiner import refined_segmentation, refiner_probabilities
 from kisa_lerobot.pipeline.checkpoint import (
     CheckpointMismatchError,
     KisaCheckpoint,
@@ -44,6 +49,7 @@ from kisa_lerobot.pipeline.checkpoint import (
     load_checkpoint,
 )
 from kisa_lerobot.pipeline.predict import to_native
+from kisa_lerobot.pipeline.refinement import FittedRefiner
 from kisa_lerobot.pipeline.streaming import PhaseTimes, TimedVisionEncoder, check_camera
 
 
@@ -101,10 +107,21 @@ class VideoAnnotation:
 class KisaAnnotator:
     """A trained temporal module + its skill library, encoders and peak parameters."""
 
-    def __init__(self, checkpoint: KisaCheckpoint, vision_encoder=None, device: str | torch.device = "cpu"):
+    def __init__(
+        self,
+        checkpoint: KisaCheckpoint,
+        vision_encoder=None,
+        device: str | torch.device = "cpu",
+        refine: bool = True,
+    ):
         self.checkpoint = checkpoint
         self.device = torch.device(device)
         self.module = checkpoint.build_module(self.device)
+        self.refiner = (
+            FittedRefiner.from_checkpoint(checkpoint, self.device)
+            if refine and checkpoint.has_refiner
+            else None
+        )
         self.text_embeddings = checkpoint.text_embeddings.float()
         self._vision = None
         if vision_encoder is not None:
@@ -114,14 +131,18 @@ class KisaAnnotator:
     # ---- construction ------------------------------------------------------------------------------
     @classmethod
     def from_pretrained(
-        cls, checkpoint_dir: str | Path, device: str = "auto", vision_encoder=None
+        cls, checkpoint_dir: str | Path, device: str = "auto", vision_encoder=None, refine: bool = True
     ) -> KisaAnnotator:
         """Load a checkpoint folder written by ``kisa-train``. ``vision_encoder`` may be passed to reuse
-        a loaded backbone; it must be the one the checkpoint was trained with."""
+        a loaded backbone; it must be the one the checkpoint was trained with. ``refine``: use the
+        checkpoint's offline refiner (if it has one) for episodes annotated without a task."""
         from kisa_lerobot.pipeline.training import resolve_device
 
         return cls(
-            load_checkpoint(checkpoint_dir), vision_encoder=vision_encoder, device=resolve_device(device)
+            load_checkpoint(checkpoint_dir),
+            vision_encoder=vision_encoder,
+            device=resolve_device(device),
+            refine=refine,
         )
 
     @property
@@ -216,7 +237,12 @@ class KisaAnnotator:
             v = self.module(emb[None].to(self.device))[0]
             text = torch.nn.functional.normalize(self.text_embeddings.to(self.device), dim=-1)
             sim = (torch.nn.functional.normalize(v, dim=-1) @ text.T).double().cpu().numpy()
-        if order is None:
+        if order is None and self.refiner is not None:
+            log_probs, keyframe_prob = refiner_probabilities(self.refiner.module, emb)
+            seg = refined_segmentation(
+                log_probs, keyframe_prob, self.refiner.height, self.refiner.min_distance
+            )
+        elif order is None:
             seg = segment_from_similarity(sim, self.peak)
         else:
             seg = align_chain(sim, order, np.asarray(indices), prior, align)
@@ -485,6 +511,8 @@ class KisaAnnotator:
             parameters={
                 "peak": self.peak.to_dict(),
                 "align_to_task": align_to_task,
+                # the offline refiner placed the keyframes of the episodes annotated without a task
+                "refined": self.refiner is not None and not align_to_task,
                 **(
                     {
                         "chain_alignment": self.checkpoint.chain_alignment["config"],

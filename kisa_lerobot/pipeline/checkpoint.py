@@ -11,6 +11,8 @@ A checkpoint folder holds
 - ``model.safetensors``: the temporal module's weights;
 - ``skill_text.safetensors``: the frozen text embeddings of the library (row = skill index), so an
   annotator never has to load the text encoder;
+- optionally ``refiner.safetensors``: the offline refiner's weights (``kisa_lerobot.model.refiner``),
+  its sizes and the keyframe height chosen on validation under ``refiner`` in ``config.json``;
 - optionally ``optimizer.safetensors`` + ``optimizer.json`` (AdamW moments, param groups) and the RNG
   states, so training resumes exactly where it stopped.
 
@@ -47,6 +49,7 @@ CHECKPOINT_VERSION = 1
 CONFIG_FILE = "config.json"
 MODEL_FILE = "model.safetensors"
 TEXT_FILE = "skill_text.safetensors"
+REFINER_FILE = "refiner.safetensors"
 OPTIMIZER_FILE = "optimizer.safetensors"
 OPTIMIZER_JSON = "optimizer.json"
 
@@ -117,6 +120,9 @@ class KisaCheckpoint:
     # {"mean": [...], "std": [...]} of the state features on the training dataset (also buffers of the
     # module; kept here so the config says how the state was scaled)
     state_stats: dict[str, list[float]] | None = None
+    # {"temporal": TemporalConfig dict, "height", "min_distance", "train": {...}}; {} = no refiner
+    refiner: dict[str, Any] = field(default_factory=dict)
+    refiner_state_dict: dict[str, torch.Tensor] | None = None
 
     def config_dict(self) -> dict[str, Any]:
         return {
@@ -137,6 +143,7 @@ class KisaCheckpoint:
             "train": self.train,
             "peak_selection": self.peak_selection,
             "chain_alignment": self.chain_alignment,
+            "refiner": self.refiner,
         }
 
     @property
@@ -180,6 +187,27 @@ class KisaCheckpoint:
                 f"The weights in {MODEL_FILE} do not fit the temporal sizes in {CONFIG_FILE} "
                 f"({self.temporal.to_dict()}): {str(e).splitlines()[0]} ... The checkpoint is corrupt or "
                 "its config was edited; retrain or restore the original config.json."
+            ) from None
+        return module.to(device).eval()
+
+    @property
+    def has_refiner(self) -> bool:
+        return bool(self.refiner) and self.refiner_state_dict is not None
+
+    def build_refiner(self, device: str | torch.device = "cpu") -> TemporalModule:
+        """The offline refiner with its weights, in eval mode (an error if the checkpoint has none)."""
+        if not self.has_refiner:
+            raise CheckpointError(
+                "This checkpoint has no offline refiner (trained with --refiner.enabled=false or before it "
+                "existed); annotate with refine=false, or retrain."
+            )
+        module = TemporalModule(TemporalConfig(**self.refiner["temporal"]))
+        try:
+            module.load_state_dict(self.refiner_state_dict, strict=True)
+        except RuntimeError as e:
+            raise CheckpointMismatchError(
+                f"The weights in {REFINER_FILE} do not fit the refiner sizes in {CONFIG_FILE}: "
+                f"{str(e).splitlines()[0]} ... The checkpoint is corrupt or its config was edited."
             ) from None
         return module.to(device).eval()
 
@@ -280,6 +308,11 @@ def save_checkpoint(
             {"text_embeddings": ckpt.text_embeddings.detach().cpu().float().contiguous()},
             str(staged / TEXT_FILE),
         )
+        if ckpt.has_refiner:
+            save_file(
+                {k: v.detach().cpu().contiguous() for k, v in ckpt.refiner_state_dict.items()},
+                str(staged / REFINER_FILE),
+            )
         if optimizer is not None:
             tensors, meta = _flatten_optimizer(optimizer.state_dict())
             tensors["rng.torch"] = torch.get_rng_state()
@@ -360,6 +393,12 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
             f"({len(library)}, {text.dim}) for the library and text encoder of {CONFIG_FILE}."
         )
     sampling_doc = _require(doc, "sampling", cfg_path)
+    refiner = dict(doc.get("refiner") or {})
+    if refiner and not (directory / REFINER_FILE).is_file():
+        raise CheckpointError(
+            f"{CONFIG_FILE} names an offline refiner but {directory / REFINER_FILE} is missing; the "
+            "checkpoint is incomplete."
+        )
     ckpt = KisaCheckpoint(
         vision=vision,
         text=text,
@@ -378,6 +417,8 @@ def load_checkpoint(directory: str | Path, with_optimizer: bool = False) -> Kisa
         sha256=sha,
         state_keys=state_keys or None,
         state_stats=doc.get("state_stats"),
+        refiner=refiner,
+        refiner_state_dict=load_file(str(directory / REFINER_FILE)) if refiner else None,
     )
     if with_optimizer:
         opt_path, meta_path = directory / OPTIMIZER_FILE, directory / OPTIMIZER_JSON

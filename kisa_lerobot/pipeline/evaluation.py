@@ -50,6 +50,7 @@ from kisa_lerobot.pipeline.predict import (
     similarity_curves,
     to_native,
 )
+from kisa_lerobot.pipeline.refinement import FittedRefiner
 from kisa_lerobot.pipeline.training import (
     TrainConfig,
     build_encoders,
@@ -256,6 +257,12 @@ def run_evaluation(cfg: EvalConfig, vision_encoder=None, text_encoder=None) -> d
                 for s, e in zip(sims, test, strict=True)
             ]
             res.add_run(preds, test, True, mirror_of)
+            if variant == "kisa" and trained.checkpoint.has_refiner:
+                refined = results.setdefault(
+                    "kisa_refined", MethodResult("KISA + offline refiner (whole episode)", "table1")
+                )
+                fitted = FittedRefiner.from_checkpoint(trained.checkpoint, device)
+                refined.add_run([fitted.segment(e) for e in test], test, True, mirror_of)
             if variant == "kisa" and orders is not None:
                 prior, align = trained.checkpoint.chain_aligner()
                 aligned_preds = [
@@ -374,16 +381,18 @@ def train_kisa_variant(
 ):
     """One seed of KISA (or an ablation variant) trained on the training episodes, its checkpoint
     under `out/checkpoints/<variant>_seed<seed>`. Shared by kisa-eval's Table 1 / 3 and the
-    multi-split transfer table. ``resume``: a training that finished there with the same settings is
+    multi-split transfer table. KISA itself (``variant == "kisa"``) also fits the offline refiner
+    when ``vcfg.refiner`` is enabled; the ablations never do. ``resume``: a training that finished there with the same settings is
     loaded instead (an unfinished one is trained again from the start, as early stopping keeps its
     best weights in memory only)."""
     template = make_template(
         vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}, data.state_stats
     )
     loop = replace(vcfg.loop, seed=seed)
+    refiner = vcfg.refiner if variant == "kisa" and vcfg.refiner.enabled else None
     ckpt_dir = out / "checkpoints" / f"{variant}_seed{seed}"
     if resume:
-        done = load_finished(ckpt_dir, template, loop, len(data.train), len(data.val), device)
+        done = load_finished(ckpt_dir, template, loop, len(data.train), len(data.val), device, refiner)
         if done is not None:
             log.info("Reusing the finished training in %s", ckpt_dir)
             return done
@@ -397,6 +406,7 @@ def train_kisa_variant(
         output_dir=ckpt_dir,
         device=device,
         peak_search=vcfg.peak_search,
+        refiner=refiner,
     )
 
 
@@ -465,7 +475,7 @@ def write_tables(out: Path, results: dict[str, MethodResult], meta: dict) -> Non
         cells = [_cell(s, k, sc, d) for k, _, sc, d in METRICS]
         return f"| {r.name} | " + " | ".join(cells) + f" | {len(r.per_seed)} |"
 
-    t1 = [results[k] for k in ("kisa", "ft", "uvd", "kts", "raw") if k in results]
+    t1 = [results[k] for k in ("kisa", "kisa_refined", "ft", "uvd", "kts", "raw") if k in results]
     abl = [results["kisa"]] + [r for r in results.values() if r.group == "ablation"]
     aligned = [r for r in results.values() if r.group == "aligned"]
     lines = [

@@ -50,6 +50,7 @@ class AnnotateShard:
     device: str
     work_dir: str
     torch_threads: int | None = None
+    refine: bool = True
 
     def shard_path(self, rank: int) -> Path:
         return Path(self.work_dir) / "shards" / f"shard_{rank:05d}.parquet"
@@ -82,7 +83,7 @@ class AnnotateShard:
         path.parent.mkdir(parents=True, exist_ok=True)
         for stale in path.parent.glob(f".{path.name}.tmp-*"):  # left by a killed run of this rank
             stale.unlink(missing_ok=True)
-        annotator = KisaAnnotator.from_pretrained(self.checkpoint, device=self.device)
+        annotator = KisaAnnotator.from_pretrained(self.checkpoint, device=self.device, refine=self.refine)
         dataset = self.open_dataset()
         _ = annotator.vision_encoder  # built now, so that start-up and work are timed apart
         cpu_ready = time.process_time()
@@ -205,7 +206,9 @@ class MergeShards:
 
         dataset = self.shards.open_dataset()
         annotations = read_shards(self.shards, self.world_size, dataset)
-        annotator = KisaAnnotator.from_pretrained(self.shards.checkpoint, device="cpu")
+        annotator = KisaAnnotator.from_pretrained(
+            self.shards.checkpoint, device="cpu", refine=self.shards.refine
+        )
         annotator.write_annotations(
             dataset,
             annotations,
@@ -256,6 +259,7 @@ def annotate_sharded(cfg, library, new_repo_id: str, output_dir: Path) -> Path |
             "camera_key": camera_key,
             "align_to_task": cfg.align_to_task,
             "task_separator": cfg.task_separator,
+            "refine": cfg.refine,
             "tasks": world,
             "torch_threads": threads,
             "output_dir": str(output_dir),
@@ -273,6 +277,7 @@ def annotate_sharded(cfg, library, new_repo_id: str, output_dir: Path) -> Path |
         cfg.device,
         str(work_dir),
         threads,
+        cfg.refine,
     )
     merge = MergeShards(
         shards,

@@ -32,6 +32,7 @@ from kisa_lerobot.model.chain_alignment import DurationPrior
 from kisa_lerobot.model.inference import PeakConfig, segment_from_similarity
 from kisa_lerobot.model.losses import LossConfig, kisa_loss, library_wide_loss
 from kisa_lerobot.model.lr_schedule import LR_SCHEDULES, lr_factor
+from kisa_lerobot.model.refiner import RefinerConfig
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 from kisa_lerobot.pipeline.checkpoint import (
     CONFIG_FILE,
@@ -53,6 +54,7 @@ from kisa_lerobot.pipeline.predict import (
     similarity_curves,
     to_native,
 )
+from kisa_lerobot.pipeline.refinement import FittedRefiner, fit_refiner
 
 log = logging.getLogger(__name__)
 VAL_SEED = 12345  # anchors / negatives of the validation loss: the same at every evaluation
@@ -150,10 +152,11 @@ def train_kisa(
     device: str | torch.device = "cpu",
     peak_search: PeakSearchConfig | None = None,
     parallel: DataParallel | None = None,
+    refiner: RefinerConfig | None = None,
 ) -> TrainResult:
     """Train a temporal module (sizes, loss, encoders, library from ``template``); save to
     ``output_dir`` every ``save_every`` steps and at the end (with the peak parameters chosen on
-    ``val_eps``). ``resume=True`` continues from the checkpoint in ``output_dir``. ``parallel``: the
+    ``val_eps``, and with ``refiner`` enabled the offline refiner trained on the same episodes). ``resume=True`` continues from the checkpoint in ``output_dir``. ``parallel``: the
     process group of an ``accelerate launch`` run (see ``kisa_lerobot.pipeline.data_parallel``)."""
     if not train_eps:
         raise NoAnnotationsError("No training episodes: every episode was unlabelled or too short.")
@@ -308,6 +311,18 @@ def train_kisa(
         module.load_state_dict(best_weights)
         train_info["early_stopping"] = {"best_step": best["step"], "stopped_at": step}
     final = snapshot(step, final=True)
+    if refiner is not None and refiner.enabled:
+        attach_refiner(
+            final,
+            fit_refiner(
+                train_eps,
+                val_eps,
+                len(template.library),
+                replace(refiner, seed=loop.seed),
+                template.state_stats,
+                loop.progress,
+            ),
+        )
     if out_dir is not None:
         save_checkpoint(out_dir, final, module, opt, gen)
         (out_dir / "history.json").write_text(json.dumps(history, indent=1) + "\n", encoding="utf-8")
@@ -317,6 +332,17 @@ def train_kisa(
         parallel.barrier()
     module.eval()
     return TrainResult(module, final, history, step)
+
+
+def attach_refiner(ckpt: KisaCheckpoint, fitted: FittedRefiner) -> None:
+    """Store a fitted refiner in ``ckpt`` (saved as refiner.safetensors + config.json's ``refiner``)."""
+    ckpt.refiner = {
+        "temporal": fitted.module.config.to_dict(),
+        "height": fitted.height,
+        "min_distance": fitted.min_distance,
+        "train": fitted.info,
+    }
+    ckpt.refiner_state_dict = {k: v.detach().cpu().clone() for k, v in fitted.module.state_dict().items()}
 
 
 # what a finished checkpoint must share with a run for that run to use it instead of training
@@ -340,6 +366,7 @@ def load_finished(
     train_episodes: int,
     val_episodes: int,
     device: str | torch.device = "cpu",
+    refiner: RefinerConfig | None = None,
 ) -> TrainResult | None:
     """The training ``train_kisa`` finished in ``output_dir`` with these settings (its
     ``history.json`` is written last), or None when it never finished. Seeded training gives the
@@ -357,6 +384,8 @@ def load_finished(
     ]
     run = {**asdict(loop), "train_episodes": train_episodes, "val_episodes": val_episodes}
     differ += [k for k, v in run.items() if k != "progress" and prev.train.get(k) != v]
+    if bool(refiner is not None and refiner.enabled) != prev.has_refiner:
+        differ.append("refiner")
     if differ:
         raise CheckpointMismatchError(
             f"{out_dir} holds a KISA training with other settings ({', '.join(differ)}); pass "
@@ -428,6 +457,9 @@ class TrainConfig:
     peak: PeakConfig = field(default_factory=PeakConfig)
     peak_search: PeakSearchConfig = field(default_factory=PeakSearchConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    # the offline refiner (bidirectional, reads the whole episode) trained after KISA, used by
+    # kisa-annotate without --align_to_task; --refiner.enabled=false = KISA's peaks only (the paper)
+    refiner: RefinerConfig = field(default_factory=RefinerConfig)
     resume: bool = False
     device: str = "auto"
     torch_threads: int | None = None
@@ -601,6 +633,7 @@ def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> Tr
         device=device,
         peak_search=cfg.peak_search,
         parallel=parallel,
+        refiner=cfg.refiner,
     )
 
 

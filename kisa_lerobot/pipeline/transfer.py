@@ -46,13 +46,25 @@ from kisa_lerobot.pipeline.predict import (
     similarity_curves,
     to_native,
 )
+from kisa_lerobot.pipeline.refinement import FittedRefiner
 from kisa_lerobot.pipeline.training import (
     preflight,
     prepare_training_data,
     resolve_device,
 )
 
-METHODS = (("kisa", "KISA"), ("ft", "FT-"), ("uvd", "UVD"), ("kts", "KTS"))
+METHODS = (
+    ("kisa", "KISA"),
+    ("kisa_refined", "KISA + offline refiner"),  # left out when trained with the refiner off
+    ("ft", "FT-"),
+    ("uvd", "UVD"),
+    ("kts", "KTS"),
+)
+def _methods(results: dict) -> list[tuple[str, str]]:
+    """The METHODS every split's results hold, in table order."""
+    return [(k, label) for k, label in METHODS if all(k in by_method for by_method in results.values())]
+
+
 HEADLINE = (
     ("strict_f1_100", "Strict F1 @100 (%) ↑"),
     ("f1_100", "Paper-compatible F1 @100 (%) ↑"),
@@ -177,6 +189,10 @@ def run_transfer(cfg, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
                 True,
                 mirror_of,
             )
+            if trained.checkpoint.has_refiner:
+                fitted = FittedRefiner.from_checkpoint(trained.checkpoint, device)
+                preds = [fitted.segment(e) for e in split.episodes]
+                _score(results[split.name]["kisa_refined"], preds, split, True, mirror_of)
 
     # FT- reads the frame features only (like UVD and KTS), as in kisa-eval's Table 1
     for seed in tqdm(cfg.seeds, desc="FT- seeds", disable=not tcfg.loop.progress):
@@ -197,6 +213,9 @@ def run_transfer(cfg, vision_encoder=None, text_encoder=None) -> dict[str, Any]:
             _score(results[split.name][key], preds, split, False, mirror_of)
             results[split.name][key].note = "deterministic; names no skills"
 
+    if not any(results[s.name]["kisa_refined"].per_seed for s in splits):  # trained without one
+        for s in splits:
+            del results[s.name]["kisa_refined"]
     meta = {
         "train_root": data.info["dataset_root"],
         "train_episodes": len(data.train),
@@ -262,7 +281,7 @@ def write_transfer_tables(out: Path, splits: list[TestSplit], results: dict, met
     for key, title in HEADLINE:
         scale, digits = next((sc, d) for k, _, sc, d in METRICS if k == key)
         lines += [f"## {title}", "", "| Method | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-        for mkey, label in METHODS:
+        for mkey, label in _methods(results):
             cells = [_cell(results[n][mkey].summary(), key, scale, digits) for n in names]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         lines.append("")
@@ -273,7 +292,7 @@ def write_transfer_tables(out: Path, splits: list[TestSplit], results: dict, met
         "|" + "---|" * (len(METRICS) + 3),
     ]
     for n in names:
-        for mkey, label in METHODS:
+        for mkey, label in _methods(results):
             r = results[n][mkey]
             cells = [_cell(r.summary(), k, sc, d) for k, _, sc, d in METRICS]
             lines.append(f"| {n} | {label} | " + " | ".join(cells) + f" | {len(r.per_seed)} |")
@@ -291,7 +310,7 @@ def write_transfer_tables(out: Path, splits: list[TestSplit], results: dict, met
             ]
         )
         for s in splits:
-            for mkey, label in METHODS:
+            for mkey, label in _methods(results):
                 r = results[s.name][mkey]
                 summ = r.summary()
                 vals = []
@@ -309,7 +328,7 @@ def horizon_curves(splits: list[TestSplit], results: dict) -> dict[str, dict]:
     """Per method and number of subtasks K: episodes, and for each metric the mean over the pooled
     episodes with K subtasks per seed, then mean / std over seeds."""
     curves: dict[str, dict] = {}
-    for mkey, label in METHODS:
+    for mkey, label in _methods(results):
         by_k: dict[int, list[list[dict]]] = {}
         n_seeds = min(len(results[s.name][mkey].per_episode) for s in splits)
         for seed in range(n_seeds):
@@ -346,7 +365,13 @@ def write_horizon(out: Path, curves: dict, split_names: list[str]) -> Path:
 
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    colors = {"KISA": "tab:red", "FT-": "tab:orange", "UVD": "tab:blue", "KTS": "tab:green"}
+    colors = {
+        "KISA": "tab:red",
+        "KISA + offline refiner": "tab:purple",
+        "FT-": "tab:orange",
+        "UVD": "tab:blue",
+        "KTS": "tab:green",
+    }
     ks_all = sorted({k for c in curves.values() for k in c})
     for label, entry in curves.items():
         ks = sorted(entry)

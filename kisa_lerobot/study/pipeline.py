@@ -105,6 +105,7 @@ def stage_chains(r: Resolved, root: Path) -> Path:
 
 def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
     from kisa_lerobot.model.losses import library_wide_loss, paper_loss
+    from kisa_lerobot.model.refiner import RefinerConfig
     from kisa_lerobot.pipeline.predict import PeakSearchConfig
     from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
@@ -125,6 +126,9 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
         state_keys=None if r.kisa_state_keys == "none" else r.kisa_state_keys,
         loss=paper_loss(loss) if r.kisa_loss == "paper" else loss,
         peak_search=PeakSearchConfig(criterion=r.kisa_peak_criterion),
+        # the offline refiner labels the paper's setting (no instruction); aligned to the instruction
+        # the chain alignment places the segments, so none is trained
+        refiner=RefinerConfig(enabled=not r.align_to_task, seed=r.seed),
         loop=LoopConfig(
             steps=steps,
             batch_size=r.kisa_batch_size,

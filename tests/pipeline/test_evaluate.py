@@ -115,12 +115,15 @@ def test_eval_writes_table1_table3_and_plots(labelled, test_split, vision, text,
 
 def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, text, tmp_path):
     """An interrupted kisa-eval continues with --resume: finished KISA trainings are loaded, not
-    trained again, an unfinished one is trained again, and the tables come out the same; a finished
-    training with other settings is refused."""
+    trained again, an unfinished one is trained again, and the tables come out the same (KISA's
+    offline-refiner row included); a finished training with other settings is refused."""
 
+    from kisa_lerobot.model.refiner import RefinerConfig
     from kisa_lerobot.pipeline.checkpoint import CheckpointMismatchError
 
     cfg = small_eval_config(labelled, test_split, tmp_path, ablations=[], max_plots=0, task_aligned=False)
+    tiny = RefinerConfig(width=16, num_heads=2, num_layers=1, steps=6, val_every=3, batch_size=4)
+    cfg = replace(cfg, train=replace(cfg.train, refiner=tiny))
     run_evaluation(cfg, vision, text)
     first = json.loads((tmp_path / "eval" / "results.json").read_text())["methods"]
     ckpts = tmp_path / "eval" / "checkpoints"
@@ -136,8 +139,13 @@ def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, 
     assert (ckpts / "kisa_seed0" / "model.safetensors").stat().st_mtime_ns == stamps["kisa_seed0"]
     assert (ckpts / "kisa_seed1" / "model.safetensors").stat().st_mtime_ns != stamps["kisa_seed1"]
     assert (ckpts / "kisa_seed1" / "history.json").is_file()
-    for method in ("kisa", "ft", "uvd", "kts"):
+    for method in ("kisa", "kisa_refined", "ft", "uvd", "kts"):
         assert again[method]["per_seed"] == first[method]["per_seed"], method
+    assert len(again["kisa_refined"]["per_seed"]) == 2
+    assert "| KISA + offline refiner (whole episode) |" in (tmp_path / "eval" / "table.md").read_text()
+    unrefined = replace(cfg, resume=True, train=replace(cfg.train, refiner=RefinerConfig(enabled=False)))
+    with pytest.raises(CheckpointMismatchError, match="other settings \\(refiner\\)"):
+        run_evaluation(unrefined, vision, text)
     other = replace(cfg, resume=True, train=replace(cfg.train, width=16))
     with pytest.raises(CheckpointMismatchError, match="kisa_seed0 holds a KISA training with other settings"):
         run_evaluation(other, vision, text)

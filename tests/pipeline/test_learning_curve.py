@@ -14,6 +14,7 @@ from pipeline_helpers import small_train_config
 
 from kisa_lerobot.baselines.ft import FTConfig
 from kisa_lerobot.baselines.probe import ProbeConfig
+from kisa_lerobot.model.refiner import RefinerConfig
 
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "learning_curve.py"
 
@@ -49,6 +50,9 @@ def test_learning_curve_on_tiny_counts(labelled, vision, text, tmp_path):
         probe=ProbeConfig(
             width=32, num_layers=1, num_heads=2, steps=6, val_every=3, patience=1, batch_size=4
         ),
+        refiner=RefinerConfig(
+            width=32, num_layers=1, num_heads=2, steps=6, val_every=3, patience=1, batch_size=4
+        ),
     )
     out = lc.run_curve(cfg, vision, text)
     with open(out / "learning_curve.csv") as fh:
@@ -56,15 +60,21 @@ def test_learning_curve_on_tiny_counts(labelled, vision, text, tmp_path):
     assert sorted((r["method"], r["size"]) for r in rows) == [
         ("ft", "3"),
         ("kisa", "3"),
+        ("kts", "3"),
         ("probe", "3"),
+        ("refiner", "3"),
+        ("uvd", "3"),
     ]  # 50 demos are not there: skipped, not faked
     for r in rows:
         assert 0.0 <= float(r["strict_f1_100"]) <= float(r["f1_100"]) <= 1.0
-        assert 0.0 <= float(r["top1"]) <= 1.0 and 1 <= int(r["best_step"]) <= 6
+        if r["method"] in ("uvd", "kts"):  # unsupervised: nothing trained, no skills named
+            assert r["top1"] == "" and r["best_step"] == "0"
+        else:
+            assert 0.0 <= float(r["top1"]) <= 1.0 and 1 <= int(r["best_step"]) <= 6
     img = mpimg.imread(out / "learning_curve.png")
     assert img.shape[0] > 300 and img.shape[1] > 800
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
-    assert len(stamps) == 3
+    assert len(stamps) == 6
     lc.run_curve(cfg, vision, text)  # resumes: every run is already there
     assert {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")} == stamps
     # with the robot state, beside the vision-only runs in the same folder

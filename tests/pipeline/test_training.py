@@ -121,7 +121,8 @@ def test_a_checkpoint_written_before_motion_existed_loads_without_it(trained, tm
 
 def test_kisa_train_defaults_are_the_library_wide_annotator(labelled, tmp_path):
     """``kisa-train`` with no settings but the data's: the robot state, the motion input, the loss
-    without history negatives, early stopping, and a nested flag that keeps the other defaults."""
+    without history negatives, early stopping, the offline refiner, and a nested flag that keeps the
+    other defaults."""
     from kisa_lerobot import train
     from kisa_lerobot.model.losses import library_wide_loss
 
@@ -136,10 +137,16 @@ def test_kisa_train_defaults_are_the_library_wide_annotator(labelled, tmp_path):
             "--loop.steps=6",
             "--loop.val_every=2",
             "--loop.progress=false",
+            "--refiner.steps=4",
+            "--refiner.val_every=2",
             "--device=cpu",
         ]
     )
     ckpt = load_checkpoint(out)
+    assert ckpt.has_refiner and (out / "refiner.safetensors").is_file()
+    refiner = ckpt.refiner["temporal"]
+    assert not refiner["causal"] and refiner["state_dim"] == 4 and refiner["width"] == 128
+    assert refiner["text_dim"] == len(ckpt.library) + 1  # a logit per skill and the keyframe logit
     assert ckpt.state_keys == "observation.state" and ckpt.temporal.state_dim == 4
     assert ckpt.temporal.motion and ckpt.temporal.width == 128
     assert ckpt.loss == library_wide_loss()
