@@ -60,6 +60,8 @@ METHODS = (
     ("uvd", "UVD"),
     ("kts", "KTS"),
 )
+
+
 def _methods(results: dict) -> list[tuple[str, str]]:
     """The METHODS every split's results hold, in table order."""
     return [(k, label) for k, label in METHODS if all(k in by_method for by_method in results.values())]
