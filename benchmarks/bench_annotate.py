@@ -17,8 +17,8 @@
    worker counts at the same threads per process (``--threads=1``): on a busy host more threads
    per process cost CPU time of their own.
 
-Without ``--checkpoint`` a checkpoint with the default sizes and *untrained* weights is built (timing
-does not depend on the weights; the text embeddings are real MiniLM embeddings of the library).
+Without ``--checkpoint`` a checkpoint with the default sizes and *untrained* weights is built, with
+the offline refiner that kisa-train fits by default (timing does not depend on the weights; the text embeddings are real MiniLM embeddings of the library).
 Threads are pinned (``--threads``, default 2) so the figures are comparable between runs.
 """
 
@@ -63,6 +63,7 @@ def make_checkpoint(dataset_root: Path, out: Path, camera_key: str, image_size: 
     from kisa_lerobot.data import open_dataset, read_skill_library
     from kisa_lerobot.data.state import state_statistics
     from kisa_lerobot.encoders import make_text_encoder, make_vision_encoder
+    from kisa_lerobot.model.refiner import refiner_temporal_config
     from kisa_lerobot.model.temporal import TemporalModule
     from kisa_lerobot.pipeline.checkpoint import save_checkpoint
     from kisa_lerobot.pipeline.training import TrainConfig, make_template
@@ -75,6 +76,16 @@ def make_checkpoint(dataset_root: Path, out: Path, camera_key: str, image_size: 
     ckpt = make_template(cfg, vision, text, library, {"note": "untrained weights (benchmark)"}, stats)
     ckpt.text_embeddings = text.encode_texts(list(library.texts))
     torch.manual_seed(0)
+    # kisa-train's default checkpoint carries the offline refiner, which kisa-annotate runs per episode
+    t = ckpt.temporal
+    refiner = TemporalModule(refiner_temporal_config(cfg.refiner, t.input_dim, t.state_dim, len(library)))
+    refiner.set_state_stats(mean, std)
+    ckpt.refiner = {
+        "temporal": refiner.config.to_dict(),
+        "rule": cfg.refiner.rules()[0].to_dict(),
+        "train": {"note": "untrained weights (benchmark)"},
+    }
+    ckpt.refiner_state_dict = refiner.state_dict()
     return save_checkpoint(out, ckpt, TemporalModule(ckpt.temporal))
 
 

@@ -244,7 +244,11 @@ def run_method(
             state_stats,
             cfg.train.loop.progress,
         )
-        info = {"best_step": fitted.info["best_step"], "height": fitted.height}
+        info = {
+            "best_step": fitted.info["best_step"],
+            "rule": fitted.rule.to_dict(),
+            "refiner": cfg.refiner.to_dict(),
+        }
         preds = [fitted.segment(e) for e in test]
     else:
         raise ValueError(f"Unknown method {method!r}; choose from {list(METHODS)}.")

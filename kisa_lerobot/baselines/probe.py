@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from kisa_lerobot.model.batch import EpisodeBatch
-from kisa_lerobot.model.inference import Segmentation
+from kisa_lerobot.model.inference import Segmentation, runs_segmentation
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 
 
@@ -40,25 +40,6 @@ class ProbeConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def runs_segmentation(labels: np.ndarray, probs: np.ndarray, min_run: int) -> Segmentation:
-    """Segments = runs of equal per-frame labels; a run shorter than ``min_run`` joins the one before
-    it (the first run joins the next). Confidence = the probability of the frame's label."""
-    labels = np.asarray(labels, dtype=np.int64).copy()
-    n = len(labels)
-    changed = True
-    while changed and min_run > 1:
-        changed = False
-        ends = np.flatnonzero(np.diff(labels)) + 1
-        starts, stops = np.r_[0, ends], np.r_[ends, n]
-        for a, b in zip(starts, stops, strict=True):
-            if b - a < min_run and len(starts) > 1:
-                labels[a:b] = labels[a - 1] if a > 0 else labels[b]
-                changed = True
-                break
-    keyframes = np.r_[np.flatnonzero(np.diff(labels)), n - 1]
-    return Segmentation(n, keyframes, labels[keyframes], probs[np.arange(n), labels].astype(np.float32))
 
 
 class SkillProbe:

@@ -10,9 +10,11 @@ entropy on each frame's true skill) and one "a subtask ends here" logit (binary 
 ground-truth keyframes, up-weighted because keyframes are rare). It trains on the same labelled
 episodes as KISA and is stored in the same checkpoint.
 
-Inference: keyframes are the peaks of the keyframe probability above a height chosen on validation
-(``scipy.signal.find_peaks``); each segment takes the skill with the largest summed log-probability
-over its frames, so the whole segment votes, not one frame.
+Inference (``RefinerRule``, chosen on validation): either keyframes are the peaks of the keyframe
+probability above a height (``scipy.signal.find_peaks``) and each segment takes the skill with the
+largest summed log-probability over its frames, so the whole segment votes, not one frame; or the
+segments are the runs of each frame's most likely skill, runs shorter than ``min_run`` frames merged
+into their neighbour.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from scipy.signal import find_peaks
 
-from kisa_lerobot.model.inference import Segmentation
+from kisa_lerobot.model.inference import Segmentation, runs_segmentation
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 
 
@@ -35,8 +37,12 @@ class RefinerConfig:
 
     keyframe_weight:     weight of the keyframe loss beside the skill cross-entropy.
     keyframe_pos_weight: weight of a keyframe frame against a non-keyframe one in that loss.
-    heights:             keyframe-probability floors tried on validation; the best is stored.
-    min_distance:        minimum sampled frames between two refined keyframes.
+    state_windows:       with a state stream, its change over these many sampled frames back and
+                         ahead is fed too (``TemporalConfig.state_windows``); [] = none.
+    heights:             keyframe-probability floors of the "peaks" rule tried on validation.
+    min_runs:            shortest runs of the "runs" rule tried on validation (sampled frames).
+    min_distance:        minimum sampled frames between two keyframes of the "peaks" rule.
+    The best of all those rules on validation is stored with the weights.
     """
 
     enabled: bool = True
@@ -52,7 +58,9 @@ class RefinerConfig:
     patience: int = 6
     keyframe_weight: float = 1.0
     keyframe_pos_weight: float = 5.0
+    state_windows: list[int] = field(default_factory=lambda: [3, 10])
     heights: list[float] = field(default_factory=lambda: [0.3, 0.4, 0.5, 0.6, 0.7])
+    min_runs: list[int] = field(default_factory=lambda: [2, 3, 5])
     min_distance: int = 2
     seed: int = 0
 
@@ -61,8 +69,33 @@ class RefinerConfig:
             raise ValueError("RefinerConfig.steps, val_every and batch_size must be >= 1.")
         if not self.heights or not all(0.0 < h < 1.0 for h in self.heights):
             raise ValueError(f"RefinerConfig.heights must be probabilities in (0, 1), got {self.heights}.")
-        if self.min_distance < 1:
-            raise ValueError(f"RefinerConfig.min_distance must be >= 1, got {self.min_distance}.")
+        if self.min_distance < 1 or any(m < 1 for m in self.min_runs):
+            raise ValueError(
+                f"RefinerConfig.min_distance and min_runs must be >= 1, got {self.min_distance} / "
+                f"{self.min_runs}."
+            )
+
+    def rules(self) -> list[RefinerRule]:
+        """Every segmentation rule tried on validation."""
+        peaks = [RefinerRule("peaks", height=float(h), min_distance=self.min_distance) for h in self.heights]
+        return peaks + [RefinerRule("runs", min_run=int(m)) for m in self.min_runs]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class RefinerRule:
+    """How the segments are read off the refiner's outputs (see the module docstring)."""
+
+    kind: str = "peaks"  # "peaks" or "runs"
+    height: float = 0.5
+    min_distance: int = 2
+    min_run: int = 3
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("peaks", "runs"):
+            raise ValueError(f"RefinerRule.kind must be 'peaks' or 'runs', got {self.kind!r}.")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -83,6 +116,7 @@ def refiner_temporal_config(
         motion=True,
         state_dim=state_dim,
         causal=False,
+        state_windows=list(config.state_windows) if state_dim else [],
     )
 
 
@@ -105,18 +139,19 @@ def refiner_probabilities(module: TemporalModule, inputs: torch.Tensor) -> tuple
     return F.log_softmax(skills, dim=-1).double().cpu().numpy(), torch.sigmoid(keys).double().cpu().numpy()
 
 
-def refined_segmentation(
-    log_probs: np.ndarray, keyframe_prob: np.ndarray, height: float, min_distance: int = 2
-) -> Segmentation:
-    """Keyframes = interior peaks of ``keyframe_prob`` >= ``height`` (at least ``min_distance``
-    frames apart) and the last frame; each segment's skill = argmax of its summed log-probabilities."""
+def refined_segmentation(log_probs: np.ndarray, keyframe_prob: np.ndarray, rule: RefinerRule) -> Segmentation:
+    """One episode's segments from the refiner's skill log-probabilities [T, S] and keyframe
+    probabilities [T] under ``rule``; the last frame always closes the last segment."""
     n = len(keyframe_prob)
     if n < 2 or log_probs.shape[0] != n:
         raise ValueError(
             f"refined_segmentation needs >= 2 frames and [T, S] log-probs, got {log_probs.shape}."
         )
-    # padded with zeros so that a peak on the first interior frame counts; the last frame always closes
-    peaks, _ = find_peaks(np.r_[0.0, keyframe_prob, 0.0], height=height, distance=min_distance)
+    if rule.kind == "runs":
+        probs = np.exp(log_probs)
+        return runs_segmentation(probs.argmax(axis=1), probs, rule.min_run)
+    # padded with zeros so that a peak on the first interior frame counts
+    peaks, _ = find_peaks(np.r_[0.0, keyframe_prob, 0.0], height=rule.height, distance=rule.min_distance)
     peaks = peaks - 1
     keyframes = np.r_[peaks[(peaks >= 0) & (peaks < n - 1)], n - 1].astype(np.int64)
     starts = np.r_[0, keyframes[:-1] + 1]

@@ -30,7 +30,9 @@ histories and reversed clips carry it along unchanged.
 
 ``causal=False`` lets every frame attend to the whole episode (a key padding mask then hides the
 padding); only the offline refiner uses it, and ``extend`` refuses it (a cached prefix is only exact
-under causal attention).
+under causal attention). Such a module can also take the state's change over longer windows
+(``state_windows``): which way the hand turned or pushed over a whole subtask is a sum of many small
+frame-to-frame changes, and handing it over directly spares the module learning to integrate them.
 
 The ``temporal=False`` variant is a per-frame MLP with the same input and output, used for the paper's
 "w/o temporal module" ablation (Table 3).
@@ -39,7 +41,7 @@ The ``temporal=False`` variant is a per-frame MLP with the same input and output
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -76,6 +78,9 @@ class TemporalConfig:
     # False = bidirectional attention (every output sees the whole episode): the offline refiner
     # (``kisa_lerobot.model.refiner``), never KISA's own module, whose confidence must be causal
     causal: bool = True
+    # bidirectional modules only: also feed the state's change over these many frames back and ahead,
+    # s_i - s_{i-k} and s_{i+k} - s_i (clamped at the episode's ends)
+    state_windows: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         for name in ("input_dim", "text_dim", "width", "ff_mult", "num_heads"):
@@ -98,6 +103,13 @@ class TemporalConfig:
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"TemporalConfig.dropout must be in [0, 1), got {self.dropout}.")
+        self.state_windows = [int(k) for k in self.state_windows]
+        if self.state_windows and (self.causal or not self.state_dim or min(self.state_windows) < 1):
+            raise ValueError(
+                "TemporalConfig.state_windows (frames >= 1) read later frames of the state: they need "
+                f"causal=False and a state stream, got causal={self.causal}, state_dim={self.state_dim}, "
+                f"windows {self.state_windows}."
+            )
 
     @classmethod
     def paper(cls, input_dim: int, text_dim: int = 384) -> TemporalConfig:
@@ -238,7 +250,7 @@ class TemporalModule(nn.Module):
         self.output_proj = nn.Linear(c.width, c.text_dim)
         self.state_mlp = None
         if c.state_dim:
-            n = 2 * c.state_dim if c.motion else c.state_dim
+            n = c.state_dim * (1 + int(c.motion) + 2 * len(c.state_windows))
             self.state_mlp = nn.Sequential(
                 nn.Linear(n, c.state_width), nn.GELU(), nn.Linear(c.state_width, c.width)
             )
@@ -265,8 +277,11 @@ class TemporalModule(nn.Module):
                 f"{tuple(x.shape)}; check that the checkpoint matches the vision encoder and state keys."
             )
 
-    def _embed(self, x: Tensor, positions: Tensor, before: Tensor | None = None) -> Tensor:
-        """``before`` [B, D]: the frame preceding ``x[:, 0]`` (None: ``x`` starts the episode)."""
+    def _embed(
+        self, x: Tensor, positions: Tensor, before: Tensor | None = None, lengths: Tensor | None = None
+    ) -> Tensor:
+        """``before`` [B, D]: the frame preceding ``x[:, 0]`` (None: ``x`` starts the episode);
+        ``lengths`` [B]: valid frames per row (for ``state_windows``; None = all)."""
         d = self.config.input_dim
         streams = [x[..., :d], x[..., d:]]  # frame features, robot state (empty without one)
         prev = None if before is None else [before[:, None, :d], before[:, None, d:]]
@@ -274,17 +289,36 @@ class TemporalModule(nn.Module):
             streams[1] = (streams[1] - self.state_mean) / self.state_std
             if prev is not None:
                 prev[1] = (prev[1] - self.state_mean) / self.state_std
+        windows = self._state_windows(streams[1], lengths) if self.config.state_windows else []
         if self.config.motion:
             streams = [
                 torch.cat([t, torch.diff(t, dim=1, prepend=t[:, :1] if prev is None else p)], dim=-1)
                 for t, p in zip(streams, prev or [None, None], strict=True)
             ]
+        if windows:
+            streams[1] = torch.cat([streams[1], *windows], dim=-1)
         h = self.input_proj(self.input_norm(streams[0]))
         if self.state_mlp is not None:
             h = h + self.state_mlp(streams[1])
         if self.mlp is not None:
             return self.mlp(h)
         return h + sinusoidal_encoding(positions, self.config.width, self.config.max_period).to(h.dtype)
+
+    def _state_windows(self, state: Tensor, lengths: Tensor | None) -> list[Tensor]:
+        """``s_i - s_{i-k}`` and ``s_{i+k} - s_i`` for every window ``k``, indices clamped to each
+        row's valid frames (padding never leaks in)."""
+        batch, length, _ = state.shape
+        t = torch.arange(length, device=state.device)[None].expand(batch, -1)
+        last = (torch.full((batch,), length, device=state.device) if lengths is None else lengths) - 1
+
+        def at(index: Tensor) -> Tensor:
+            return torch.gather(state, 1, index[..., None].expand(-1, -1, state.shape[-1]))
+
+        out = []
+        for k in self.config.state_windows:
+            back, ahead = (t - k).clamp(min=0), torch.minimum(t + k, last[:, None]).clamp(min=0)
+            out += [state - at(back), at(ahead) - state]
+        return out
 
     def forward(self, x: Tensor, padding_mask: Tensor | None = None) -> Tensor:
         return self.forward_with_cache(x, padding_mask)[0]
@@ -293,9 +327,8 @@ class TemporalModule(nn.Module):
         """``forward`` plus every layer's keys and values, for ``extend``."""
         self._check_input(x)
         batch, length, _ = x.shape
-        if padding_mask is not None:
-            check_padding_mask(padding_mask, batch, length)
-        h = self._embed(x, torch.arange(length, device=x.device)[None])
+        lengths = None if padding_mask is None else check_padding_mask(padding_mask, batch, length)
+        h = self._embed(x, torch.arange(length, device=x.device)[None], lengths=lengths)
         cache = PrefixCache([], [], x)
         for block in self.blocks:
             h, k, v = block(h, padding_mask)

@@ -239,9 +239,7 @@ class KisaAnnotator:
             sim = (torch.nn.functional.normalize(v, dim=-1) @ text.T).double().cpu().numpy()
         if order is None and self.refiner is not None:
             log_probs, keyframe_prob = refiner_probabilities(self.refiner.module, emb)
-            seg = refined_segmentation(
-                log_probs, keyframe_prob, self.refiner.height, self.refiner.min_distance
-            )
+            seg = refined_segmentation(log_probs, keyframe_prob, self.refiner.rule)
         elif order is None:
             seg = segment_from_similarity(sim, self.peak)
         else:

@@ -12,7 +12,7 @@ A checkpoint folder holds
 - ``skill_text.safetensors``: the frozen text embeddings of the library (row = skill index), so an
   annotator never has to load the text encoder;
 - optionally ``refiner.safetensors``: the offline refiner's weights (``kisa_lerobot.model.refiner``),
-  its sizes and the keyframe height chosen on validation under ``refiner`` in ``config.json``;
+  its sizes and the segmentation rule chosen on validation under ``refiner`` in ``config.json``;
 - optionally ``optimizer.safetensors`` + ``optimizer.json`` (AdamW moments, param groups) and the RNG
   states, so training resumes exactly where it stopped.
 
@@ -120,7 +120,7 @@ class KisaCheckpoint:
     # {"mean": [...], "std": [...]} of the state features on the training dataset (also buffers of the
     # module; kept here so the config says how the state was scaled)
     state_stats: dict[str, list[float]] | None = None
-    # {"temporal": TemporalConfig dict, "height", "min_distance", "train": {...}}; {} = no refiner
+    # {"temporal": TemporalConfig dict, "rule": RefinerRule dict, "train": {...}}; {} = no refiner
     refiner: dict[str, Any] = field(default_factory=dict)
     refiner_state_dict: dict[str, torch.Tensor] | None = None
 

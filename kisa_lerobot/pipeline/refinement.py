@@ -1,9 +1,9 @@
 """Training the offline refiner (``kisa_lerobot.model.refiner``) on KISA's labelled episodes.
 
 AdamW on batches of whole episodes; every ``val_every`` steps the validation episodes are segmented
-(at the middle of the height grid) and scored by the mean of strict F1@100 and top-1, the same
-criterion as KISA's early stopping; after ``patience`` evaluations without a better score it stops
-and keeps the best weights. The keyframe-probability floor is then chosen on validation.
+under every rule of ``RefinerConfig.rules`` and scored by the mean of strict F1@100 and top-1 (the
+criterion of KISA's early stopping), the best rule's score counting; after ``patience`` evaluations
+without a better score it stops and keeps the best weights and that evaluation's best rule.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from kisa_lerobot.metrics import aggregate
 from kisa_lerobot.model.batch import EpisodeBatch
 from kisa_lerobot.model.refiner import (
     RefinerConfig,
+    RefinerRule,
     refined_segmentation,
     refiner_probabilities,
     refiner_temporal_config,
@@ -32,22 +33,19 @@ from kisa_lerobot.pipeline.predict import prediction_metrics, to_native
 @dataclass
 class FittedRefiner:
     module: TemporalModule
-    height: float
-    min_distance: int
+    rule: RefinerRule
     info: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def from_checkpoint(cls, ckpt, device: str | torch.device = "cpu") -> FittedRefiner:
         """The refiner stored in a ``KisaCheckpoint`` (an error if it has none)."""
         doc = ckpt.refiner
-        return cls(
-            ckpt.build_refiner(device), float(doc["height"]), int(doc["min_distance"]), doc.get("train", {})
-        )
+        return cls(ckpt.build_refiner(device), RefinerRule(**doc["rule"]), doc.get("train", {}))
 
     def segment(self, episode: LabelledEpisode):
         """The refined ``Segmentation`` of one episode on its native frames."""
         lp, kp = refiner_probabilities(self.module, episode.inputs)
-        seg = refined_segmentation(lp, kp, self.height, self.min_distance)
+        seg = refined_segmentation(lp, kp, self.rule)
         return to_native(seg, episode.indices, episode.length)
 
 
@@ -75,11 +73,11 @@ def _batch(episodes: list[LabelledEpisode]) -> EpisodeBatch:
     )
 
 
-def refiner_scores(probs, episodes, height: float, min_distance: int, mirror_of=None) -> dict[str, float]:
-    """Mean test figures (``prediction_metrics``) of the refined segmentations at ``height``."""
+def refiner_scores(probs, episodes, rule: RefinerRule, mirror_of=None) -> dict[str, float]:
+    """Mean test figures (``prediction_metrics``) of the segmentations ``rule`` reads off ``probs``."""
     rows = [
         prediction_metrics(
-            to_native(refined_segmentation(lp, kp, height, min_distance), e.indices, e.length),
+            to_native(refined_segmentation(lp, kp, rule), e.indices, e.length),
             e.truth,
             True,
             mirror_of,
@@ -93,6 +91,12 @@ def _score(scores: dict[str, float]) -> float:
     return 0.5 * (scores["strict_f1_100"] + scores["top1"])
 
 
+def best_rule(probs, episodes, rules: list[RefinerRule]) -> tuple[RefinerRule, dict[str, float]]:
+    """The rule with the best validation score (ties: the earlier rule) and its figures."""
+    scored = [(rule, refiner_scores(probs, episodes, rule)) for rule in rules]
+    return max(scored, key=lambda rs: _score(rs[1]))
+
+
 def fit_refiner(
     train: list[LabelledEpisode],
     val: list[LabelledEpisode],
@@ -101,7 +105,7 @@ def fit_refiner(
     state_stats: dict[str, list[float]] | None = None,
     progress: bool = True,
 ) -> FittedRefiner:
-    """Train a refiner on ``train`` with early stopping and the height chosen on ``val``."""
+    """Train a refiner on ``train`` with early stopping and the segmentation rule chosen on ``val``."""
     if not train or not val:
         raise ValueError("The refiner needs training and validation episodes.")
     state_dim = 0 if train[0].states is None else int(train[0].states.shape[1])
@@ -112,8 +116,8 @@ def fit_refiner(
         module.set_state_stats(torch.tensor(state_stats["mean"]), torch.tensor(state_stats["std"]))
     opt = torch.optim.AdamW(module.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     gen = torch.Generator().manual_seed(config.seed)
-    probe_height = float(sorted(config.heights)[len(config.heights) // 2])
-    best, best_step, best_weights, history = None, 0, None, []
+    rules = config.rules()
+    best, best_step, best_weights, best_fit, history = None, 0, None, None, []
     module.train()
     bar = tqdm(range(1, config.steps + 1), desc="refiner", disable=not progress)
     for step in bar:
@@ -125,21 +129,19 @@ def fit_refiner(
         opt.step()
         if step % config.val_every == 0 or step == config.steps:
             probs = [refiner_probabilities(module, e.inputs) for e in val]
-            score = _score(refiner_scores(probs, val, probe_height, config.min_distance))
+            rule, figures = best_rule(probs, val, rules)
+            score = _score(figures)
             history.append({"step": step, "train_loss": loss.item(), "val_score": score})
             bar.set_postfix(loss=f"{loss.item():.3f}", val=f"{score:.3f}")
             if best is None or score > best:
-                best, best_step = score, step
+                best, best_step, best_fit = score, step, (rule, figures)
                 best_weights = {k: v.detach().clone() for k, v in module.state_dict().items()}
             elif config.patience and step - best_step >= config.patience * config.val_every:
                 break
     bar.close()
     module.load_state_dict(best_weights)
     module.eval()
-    probs = [refiner_probabilities(module, e.inputs) for e in val]
-    by_height = {h: refiner_scores(probs, val, h, config.min_distance) for h in config.heights}
-    height = max(config.heights, key=lambda h: (_score(by_height[h]), -abs(h - 0.5)))
-    chosen = by_height[height]
+    rule, chosen = best_fit
     info = {
         "best_step": best_step,
         "stopped_at": history[-1]["step"],
@@ -147,6 +149,7 @@ def fit_refiner(
         "val_strict_f1_100": chosen["strict_f1_100"],
         "val_top1": chosen["top1"],
         "val_episodes": len(val),
+        "rules_tried": len(rules),
         "history": history,
     }
-    return FittedRefiner(module, float(height), config.min_distance, info)
+    return FittedRefiner(module, rule, info)

@@ -338,8 +338,7 @@ def attach_refiner(ckpt: KisaCheckpoint, fitted: FittedRefiner) -> None:
     """Store a fitted refiner in ``ckpt`` (saved as refiner.safetensors + config.json's ``refiner``)."""
     ckpt.refiner = {
         "temporal": fitted.module.config.to_dict(),
-        "height": fitted.height,
-        "min_distance": fitted.min_distance,
+        "rule": fitted.rule.to_dict(),
         "train": fitted.info,
     }
     ckpt.refiner_state_dict = {k: v.detach().cpu().clone() for k, v in fitted.module.state_dict().items()}

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from kisa_lerobot.data.annotation import EpisodeAnnotation
-from kisa_lerobot.model.refiner import RefinerConfig, refined_segmentation
+from kisa_lerobot.model.refiner import RefinerConfig, RefinerRule, refined_segmentation
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
 from kisa_lerobot.pipeline.episodes import LabelledEpisode, sampled_segments
 
@@ -42,12 +42,18 @@ def test_refined_segmentation_places_peaks_and_lets_the_segment_vote():
     log_probs[:4, 0] = np.log(0.6)
     log_probs[4:, 2] = np.log(0.6)
     log_probs[5, :] = np.log([0.1, 0.85, 0.05])  # one frame disagrees; its segment outvotes it
-    seg = refined_segmentation(log_probs, keyframe, height=0.5)
+    seg = refined_segmentation(log_probs, keyframe, RefinerRule("peaks", height=0.5))
     assert seg.keyframes.tolist() == [3, 9] and seg.segment_skills.tolist() == [0, 2]
-    low = refined_segmentation(log_probs, keyframe, height=0.3)
+    low = refined_segmentation(log_probs, keyframe, RefinerRule("peaks", height=0.3))
     assert low.keyframes.tolist() == [3, 6, 9]
     keyframe[-1] = 0.99  # the last frame always closes the last segment, never twice
-    assert refined_segmentation(log_probs, keyframe, height=0.5).keyframes.tolist() == [3, 9]
+    assert refined_segmentation(log_probs, keyframe, RefinerRule("peaks")).keyframes.tolist() == [3, 9]
+    # the "runs" rule reads the per-frame argmax (0 0 0 0 2 1 2 2 2 2): runs shorter than min_run
+    # join the run before them, so frames 4 and 5 end up in the first segment
+    runs = refined_segmentation(log_probs, keyframe, RefinerRule("runs", min_run=2))
+    assert runs.keyframes.tolist() == [5, 9] and runs.segment_skills.tolist() == [0, 2]
+    single = refined_segmentation(log_probs, keyframe, RefinerRule("runs", min_run=1))
+    assert single.keyframes.tolist() == [3, 4, 5, 9] and single.segment_skills.tolist() == [0, 2, 1, 2]
 
 
 def _mirror_toy(num, seed, dim=12):
@@ -100,7 +106,7 @@ def test_refiner_names_skills_a_causal_probe_cannot():
     causal, _ = top1([to_native(probe.predict(e), e.indices, e.length) for e in test])
     assert refined >= 0.9 and refined_f1 >= 0.5, (refined, refined_f1)
     assert causal <= refined - 0.15, (causal, refined)
-    assert fitted.info["best_step"] > 0 and fitted.height in RefinerConfig().heights
+    assert fitted.info["best_step"] > 0 and fitted.rule in RefinerConfig().rules()
 
 
 def test_kisa_train_fits_the_refiner_and_annotate_uses_it(labelled, vision, text, tmp_path):
@@ -117,8 +123,8 @@ def test_kisa_train_fits_the_refiner_and_annotate_uses_it(labelled, vision, text
     cfg = small_train_config(labelled[3], tmp_path / "ckpt", tmp_path / "cache", steps=20, refiner=refiner)
     assert run_training(cfg, vision, text).checkpoint.has_refiner
     ckpt = load_checkpoint(tmp_path / "ckpt")
-    assert ckpt.has_refiner and ckpt.refiner["height"] in refiner.heights
-    assert ckpt.refiner["train"]["val_episodes"] == 2  # the height was chosen on the validation split
+    assert ckpt.has_refiner and RefinerRule(**ckpt.refiner["rule"]) in refiner.rules()
+    assert ckpt.refiner["train"]["val_episodes"] == 2  # the rule was chosen on the validation split
     ds = open_dataset(None, root=labelled[3])
 
     refined_annotator = KisaAnnotator(ckpt, vision_encoder=vision)
@@ -156,3 +162,33 @@ def ckpt_peaks(ckpt, episode):
 
     sim = similarity_curves(ckpt.build_module(), [episode], ckpt.text_embeddings)[0]
     return to_native(segment_from_similarity(sim, ckpt.peak), episode.indices, episode.length)
+
+
+def test_state_windows_feed_long_range_state_change_without_padding_leaks():
+    torch.manual_seed(0)
+    cfg = TemporalConfig(
+        input_dim=4,
+        text_dim=3,
+        num_layers=1,
+        num_heads=2,
+        width=16,
+        dropout=0.0,
+        motion=True,
+        state_dim=2,
+        causal=False,
+        state_windows=[2, 5],
+    )
+    m = TemporalModule(cfg).eval()
+    assert m.state_mlp[0].in_features == 2 * (1 + 1 + 2 * 2)  # state, its change, back / ahead per window
+    state = torch.arange(10, dtype=torch.float32)[:, None].repeat(1, 2)
+    back, ahead = m._state_windows(state[None], torch.tensor([10]))[2:]  # window 5
+    assert back[0, :, 0].tolist() == [0, 1, 2, 3, 4, 5, 5, 5, 5, 5]
+    assert ahead[0, :, 0].tolist() == [5, 5, 5, 5, 5, 4, 3, 2, 1, 0]  # clamped at the last frame
+    x = torch.cat([torch.randn(1, 10, 4), state[None]], dim=-1)
+    padded = torch.cat([x, torch.full((1, 3, 6), 100.0)], dim=1)
+    mask = torch.zeros(1, 13, dtype=torch.bool)
+    mask[0, 10:] = True
+    with torch.no_grad():
+        assert torch.allclose(m(padded, mask)[0, :10], m(x)[0], atol=1e-5)
+    with pytest.raises(ValueError, match="causal=False"):
+        TemporalConfig(input_dim=4, state_dim=2, state_windows=[3])
