@@ -43,6 +43,8 @@ class RefinerConfig:
     min_runs:            shortest runs of the "runs" rule tried on validation (sampled frames).
     min_distance:        minimum sampled frames between two keyframes of the "peaks" rule.
     The best of all those rules on validation is stored with the weights.
+    seed:                used by ``fit_refiner`` as given; kisa-train and kisa-eval replace it with the
+                         run's ``--loop.seed``, so that every KISA seed has its own refiner.
     """
 
     enabled: bool = True

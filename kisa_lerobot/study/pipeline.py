@@ -128,7 +128,7 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
         peak_search=PeakSearchConfig(criterion=r.kisa_peak_criterion),
         # the offline refiner labels the paper's setting (no instruction); aligned to the instruction
         # the chain alignment places the segments, so none is trained
-        refiner=RefinerConfig(enabled=not r.align_to_task, seed=r.seed),
+        refiner=RefinerConfig(enabled=not r.align_to_task),
         loop=LoopConfig(
             steps=steps,
             batch_size=r.kisa_batch_size,
