@@ -1,12 +1,14 @@
-"""Learning curve: KISA, FT- and the supervised causal probe against the number of labelled demos.
+"""Learning curve: KISA, its offline refiner, FT-, the supervised causal probe, UVD and KTS against the
+number of labelled demos.
 
 What caps library-wide annotation (no instruction): the frozen features, or the data and training
 budget? Each method is trained on the first N labelled demos (N in ``--sizes``), each until its
 validation score (mean of strict F1@100 and top-1) stops improving (``patience`` evaluations; the
 best step is reported), and scored on ONE fixed test split from a disjoint seed stream, plus its
 long chains (>= ``long_chain_min_tasks`` tasks). The probe (KISA's temporal module + a linear head,
-cross-entropy on the true skill) is the ceiling of the features: if it stays far below the targets
-at the largest N, more data will not reach them with these features.
+cross-entropy on the true skill) is the ceiling of a CAUSAL model on these features: if it stays far
+below the targets at the largest N, more data will not reach them with a causal annotator; the
+refiner is the same supervision with the whole episode in view.
 
 The demos of ``--train_roots`` are taken in order (root by root, episode by episode): with
 ``kisa-playtable-demos`` every root is its own seed stream and episode i of a stream is always the
@@ -32,9 +34,22 @@ The 1000 point (the same splits regenerated from their seeds, ten 100-demo train
         --train.cache_dir=/work/data/s4/cache --train.torch_threads=1 --train.loop.steps=3000 \\
         --train.loop.val_every=100 --train.loop.patience=3 --probe.steps=3000 --probe.patience=3
 
-With ``--train.state_keys=observation.state`` KISA and the probe also read the robot's state (FT- stays
-vision only); those runs are written as ``<method>+state`` beside the vision-only ones, so one output
-folder holds both curves.
+With ``--train.state_keys=observation.state`` KISA, the probe and the refiner also read the robot's
+state (FT-, UVD and KTS stay vision only); those runs are written as ``<method>+state`` beside the
+vision-only ones, so one output folder holds both curves.
+
+The offline refiner (``refiner``: KISA's module with bidirectional attention, reading the whole
+episode; ``kisa_lerobot.model.refiner``) and the unsupervised UVD / KTS (no training: the same figures
+at every size) on the same splits, and the refiner's seeds 1 and 2 at 1000 demos (the 1400 point
+adds chunks 10-13, seeds 2820-2823):
+
+    .venv/bin/python benchmarks/learning_curve.py --train_roots='[<the ten chunks>]' \
+        --val_root=/work/data/s4/val/test --test_root=/work/data/s4/test/test \
+        --sizes='[100,300,1000]' --methods='[refiner]' --train.state_keys=observation.state \
+        --output_dir=benchmarks/learning_curve --train.cache_dir=/work/data/s4/cache --train.torch_threads=1
+    .venv/bin/python benchmarks/learning_curve.py ... --methods='[uvd,kts,refiner]'     # vision only
+    .venv/bin/python benchmarks/learning_curve.py ... --sizes='[1000]' --methods='[refiner]' \
+        --seeds='[1,2]' --train.state_keys=observation.state
 
 Resumable: each (method, size, seed) writes ``runs/<method>[+state]_n<N>_s<seed>.json`` when done and
 is skipped on a rerun; ``learning_curve.csv`` and ``learning_curve.png`` are rewritten from all runs.
@@ -74,7 +89,7 @@ METHODS = ("kisa", "ft", "probe", "refiner", "uvd", "kts")
 LABELS = {
     "kisa": "KISA",
     "ft": "FT-",
-    "probe": "supervised causal probe (ceiling of the features)",
+    "probe": "supervised causal probe (a causal model's ceiling on these features)",
     "refiner": "KISA's offline refiner (whole episode)",
     "uvd": "UVD (unsupervised, names no skills)",
     "kts": "KTS (unsupervised, names no skills)",
@@ -390,7 +405,7 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), dpi=110)
     for ax, key, target, title in (
         (axes[0], "strict_f1_100", 0.90, "strict F1 @100"),
         (axes[1], "top1", 0.97, "top-1"),
@@ -415,6 +430,7 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
                 capsize=3,
                 label=label,
                 ls="--" if method != base else "-",
+                color=f"C{METHODS.index(base)}",  # a method and its + state run share a colour
             )
         ax.axhline(100 * target, color="gray", ls="--", lw=1, label=f"target {100 * target:.0f} %")
         ax.set_xscale("log")
@@ -423,9 +439,10 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3)
         ax.set_title(title)
-    axes[1].legend(fontsize=8, loc="lower right")
+    handles, labels = axes[0].get_legend_handles_labels()  # every method has a strict F1
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=3, frameon=False)
     fig.suptitle("Library-wide annotation (no instruction) vs number of labelled Playtable demos")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
     fig.savefig(png_path)
     plt.close(fig)
     return csv_path, png_path
