@@ -179,16 +179,7 @@ class KisaCheckpoint:
 
     def build_module(self, device: str | torch.device = "cpu") -> TemporalModule:
         """The temporal module with the checkpoint's weights, in eval mode."""
-        module = TemporalModule(self.temporal)
-        try:
-            module.load_state_dict(self.state_dict, strict=True)
-        except RuntimeError as e:
-            raise CheckpointMismatchError(
-                f"The weights in {MODEL_FILE} do not fit the temporal sizes in {CONFIG_FILE} "
-                f"({self.temporal.to_dict()}): {str(e).splitlines()[0]} ... The checkpoint is corrupt or "
-                "its config was edited; retrain or restore the original config.json."
-            ) from None
-        return module.to(device).eval()
+        return _with_weights(self.temporal, self.state_dict, MODEL_FILE).to(device).eval()
 
     @property
     def has_refiner(self) -> bool:
@@ -201,15 +192,22 @@ class KisaCheckpoint:
                 "This checkpoint has no offline refiner (trained with --refiner.enabled=false or before it "
                 "existed); annotate with refine=false, or retrain."
             )
-        module = TemporalModule(TemporalConfig(**self.refiner["temporal"]))
-        try:
-            module.load_state_dict(self.refiner_state_dict, strict=True)
-        except RuntimeError as e:
-            raise CheckpointMismatchError(
-                f"The weights in {REFINER_FILE} do not fit the refiner sizes in {CONFIG_FILE}: "
-                f"{str(e).splitlines()[0]} ... The checkpoint is corrupt or its config was edited."
-            ) from None
-        return module.to(device).eval()
+        config = TemporalConfig(**self.refiner["temporal"])
+        return _with_weights(config, self.refiner_state_dict, REFINER_FILE).to(device).eval()
+
+
+def _with_weights(config: TemporalConfig, weights: dict[str, torch.Tensor], file: str) -> TemporalModule:
+    """A module of ``config`` holding ``weights`` (read from ``file``); a mismatch names both."""
+    module = TemporalModule(config)
+    try:
+        module.load_state_dict(weights, strict=True)
+    except RuntimeError as e:
+        raise CheckpointMismatchError(
+            f"The weights in {file} do not fit the sizes in {CONFIG_FILE} ({config.to_dict()}): "
+            f"{str(e).splitlines()[0]} ... The checkpoint is corrupt or its config was edited; retrain "
+            "or restore the original config.json."
+        ) from None
+    return module
 
 
 def file_sha256(path: str | Path) -> str:

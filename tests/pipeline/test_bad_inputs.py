@@ -85,7 +85,7 @@ def test_checkpoint_of_another_encoder_or_size(trained, tmp_path):
     doc = json.loads((edited / CONFIG_FILE).read_text())
     doc["temporal"]["width"] = 64
     (edited / CONFIG_FILE).write_text(json.dumps(doc))
-    with pytest.raises(CheckpointMismatchError, match="do not fit the temporal sizes"):
+    with pytest.raises(CheckpointMismatchError, match="do not fit the sizes in config.json"):
         KisaAnnotator.from_pretrained(edited, device="cpu")
     ann = KisaAnnotator.from_pretrained(trained[0], device="cpu")
     with pytest.raises(CheckpointMismatchError, match="do not fit this checkpoint"):
