@@ -11,8 +11,8 @@ segments instead follow the skills the task names, in order (``kisa_lerobot.mode
 Without a task, a checkpoint that carries the offline refiner (``kisa_lerobot.model.refiner``; every
 ``kisa-train`` run fits one unless ``--refiner.enabled=false``) places the keyframes and names the
 segments from the whole episode instead of the causal confidence peaks; ``refine=False`` keeps the
-peaks (the paper's inference).
-The text encoder is never loaded: the checkpoint carries the library's text embeddings. A dataset is streamed episode by episode (only the small per-frame
+peaks (the paper's inference). The text encoder is never loaded: the checkpoint carries the
+library's text embeddings. A dataset is streamed episode by episode (only the small per-frame
 annotation arrays are kept), validated completely, and only then written through the atomic writer,
 so a bad episode leaves nothing half-written.
 """

@@ -156,8 +156,9 @@ def train_kisa(
 ) -> TrainResult:
     """Train a temporal module (sizes, loss, encoders, library from ``template``); save to
     ``output_dir`` every ``save_every`` steps and at the end (with the peak parameters chosen on
-    ``val_eps``, and with ``refiner`` enabled the offline refiner trained on the same episodes). ``resume=True`` continues from the checkpoint in ``output_dir``. ``parallel``: the
-    process group of an ``accelerate launch`` run (see ``kisa_lerobot.pipeline.data_parallel``)."""
+    ``val_eps``, and with ``refiner`` enabled the offline refiner trained on the same episodes).
+    ``resume=True`` continues from the checkpoint in ``output_dir``. ``parallel``: the process group
+    of an ``accelerate launch`` run (see ``kisa_lerobot.pipeline.data_parallel``)."""
     if not train_eps:
         raise NoAnnotationsError("No training episodes: every episode was unlabelled or too short.")
     if loop.lr_schedule not in LR_SCHEDULES:
