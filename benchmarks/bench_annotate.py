@@ -18,7 +18,8 @@
    per process cost CPU time of their own.
 
 Without ``--checkpoint`` a checkpoint with the default sizes and *untrained* weights is built, with
-the offline refiner that kisa-train fits by default (timing does not depend on the weights; the text embeddings are real MiniLM embeddings of the library).
+the offline refiner that kisa-train fits by default (timing does not depend on the weights; the
+text embeddings are real MiniLM embeddings of the library).
 Threads are pinned (``--threads``, default 2) so the figures are comparable between runs.
 """
 
@@ -66,7 +67,8 @@ def make_checkpoint(dataset_root: Path, out: Path, camera_key: str, image_size: 
     from kisa_lerobot.model.refiner import refiner_temporal_config
     from kisa_lerobot.model.temporal import TemporalModule
     from kisa_lerobot.pipeline.checkpoint import save_checkpoint
-    from kisa_lerobot.pipeline.training import TrainConfig, make_template
+    from kisa_lerobot.pipeline.refinement import FittedRefiner
+    from kisa_lerobot.pipeline.training import TrainConfig, attach_refiner, make_template
 
     cfg = TrainConfig(camera_key=camera_key, image_size=image_size)  # kisa-train's other defaults
     vision, text = make_vision_encoder(image_size=image_size), make_text_encoder()
@@ -80,12 +82,9 @@ def make_checkpoint(dataset_root: Path, out: Path, camera_key: str, image_size: 
     t = ckpt.temporal
     refiner = TemporalModule(refiner_temporal_config(cfg.refiner, t.input_dim, t.state_dim, len(library)))
     refiner.set_state_stats(mean, std)
-    ckpt.refiner = {
-        "temporal": refiner.config.to_dict(),
-        "rule": cfg.refiner.rules()[0].to_dict(),
-        "train": {"note": "untrained weights (benchmark)"},
-    }
-    ckpt.refiner_state_dict = refiner.state_dict()
+    attach_refiner(
+        ckpt, FittedRefiner(refiner, cfg.refiner.rules()[0], {"note": "untrained weights (benchmark)"})
+    )
     return save_checkpoint(out, ckpt, TemporalModule(ckpt.temporal))
 
 

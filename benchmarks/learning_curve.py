@@ -43,12 +43,12 @@ episode; ``kisa_lerobot.model.refiner``) and the unsupervised UVD / KTS (no trai
 at every size) on the same splits, and the refiner's seeds 1 and 2 at 1000 demos (the 1400 point
 adds chunks 10-13, seeds 2820-2823):
 
-    .venv/bin/python benchmarks/learning_curve.py --train_roots='[<the ten chunks>]' \
-        --val_root=/work/data/s4/val/test --test_root=/work/data/s4/test/test \
-        --sizes='[100,300,1000]' --methods='[refiner]' --train.state_keys=observation.state \
+    .venv/bin/python benchmarks/learning_curve.py --train_roots='[<the ten chunks>]' \\
+        --val_root=/work/data/s4/val/test --test_root=/work/data/s4/test/test \\
+        --sizes='[100,300,1000]' --methods='[refiner]' --train.state_keys=observation.state \\
         --output_dir=benchmarks/learning_curve --train.cache_dir=/work/data/s4/cache --train.torch_threads=1
     .venv/bin/python benchmarks/learning_curve.py ... --methods='[uvd,kts,refiner]'     # vision only
-    .venv/bin/python benchmarks/learning_curve.py ... --sizes='[1000]' --methods='[refiner]' \
+    .venv/bin/python benchmarks/learning_curve.py ... --sizes='[1000]' --methods='[refiner]' \\
         --seeds='[1,2]' --train.state_keys=observation.state
 
 Resumable: each (method, size, seed) writes ``runs/<method>[+state]_n<N>_s<seed>.json`` when done and
@@ -73,7 +73,7 @@ from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
 from kisa_lerobot.baselines.kts import KTSConfig, kts_segment
 from kisa_lerobot.baselines.probe import ProbeConfig, SkillProbe
 from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
-from kisa_lerobot.metrics import aggregate, mirror_partners
+from kisa_lerobot.metrics import aggregate, mirror_partners, selection_score
 from kisa_lerobot.model.refiner import RefinerConfig
 from kisa_lerobot.pipeline.predict import (
     prediction_metrics,
@@ -134,8 +134,7 @@ def _means(rows) -> dict[str, float]:
 
 
 def _score(rows) -> float:
-    m = _means(rows)
-    return 0.5 * (m["strict_f1_100"] + m["top1"])
+    return selection_score(_means(rows))
 
 
 def load_split(root: str, cfg: TrainConfig, vision, library, limit: int | None = None):

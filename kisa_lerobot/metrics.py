@@ -245,6 +245,12 @@ def aggregate(rows: Iterable[Mapping[str, float]]) -> dict[str, dict[str, float]
     return out
 
 
+def selection_score(figures: Mapping[str, float], prefix: str = "") -> float:
+    """The score that picks a checkpoint or a rule on validation: the mean of strict F1@100 and
+    top-1 (``prefix``: of keys such as ``val_strict_f1_100``)."""
+    return 0.5 * (figures[f"{prefix}strict_f1_100"] + figures[f"{prefix}top1"])
+
+
 def format_mean_std(stats: Mapping[str, float], scale: float = 1.0, digits: int = 1) -> str:
     """``"85.2 ± 1.3"`` from an ``aggregate`` entry (``scale=100`` for percentages)."""
     return f"{stats['mean'] * scale:.{digits}f} ± {stats['std'] * scale:.{digits}f}"

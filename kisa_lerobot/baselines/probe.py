@@ -18,9 +18,9 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
-from kisa_lerobot.model.batch import EpisodeBatch
 from kisa_lerobot.model.inference import Segmentation, runs_segmentation
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
+from kisa_lerobot.pipeline.episodes import episode_batch
 
 
 @dataclass
@@ -68,9 +68,7 @@ class SkillProbe:
 
     def _logits(self, episodes) -> tuple[torch.Tensor, torch.Tensor]:
         """Logits [B, T, S] of a padded batch and the frames' true skills [B, T] (-1 in padding)."""
-        batch = EpisodeBatch.from_episodes(
-            [e.inputs for e in episodes], [e.segments for e in episodes], [e.episode_index for e in episodes]
-        )
+        batch = episode_batch(episodes)
         return self.model(batch.frames, batch.padding_mask), batch.skill_index
 
     def fit(self, train, evaluate: Callable[[], float] | None = None, progress: bool = True) -> None:

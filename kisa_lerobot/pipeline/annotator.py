@@ -41,7 +41,6 @@ from kisa_lerobot.model.chain_alignment import (
     parse_chain,
 )
 from kisa_lerobot.model.inference import segment_from_similarity
-from kisa_lerobot.model.refiner import refined_segmentation, refiner_probabilities
 from kisa_lerobot.pipeline.checkpoint import (
     CheckpointMismatchError,
     KisaCheckpoint,
@@ -238,8 +237,7 @@ class KisaAnnotator:
             text = torch.nn.functional.normalize(self.text_embeddings.to(self.device), dim=-1)
             sim = (torch.nn.functional.normalize(v, dim=-1) @ text.T).double().cpu().numpy()
         if order is None and self.refiner is not None:
-            log_probs, keyframe_prob = refiner_probabilities(self.refiner.module, emb)
-            seg = refined_segmentation(log_probs, keyframe_prob, self.refiner.rule)
+            seg = self.refiner.segment_inputs(emb)
         elif order is None:
             seg = segment_from_similarity(sim, self.peak)
         else:

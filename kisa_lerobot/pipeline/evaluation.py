@@ -382,9 +382,9 @@ def train_kisa_variant(
     """One seed of KISA (or an ablation variant) trained on the training episodes, its checkpoint
     under `out/checkpoints/<variant>_seed<seed>`. Shared by kisa-eval's Table 1 / 3 and the
     multi-split transfer table. KISA itself (``variant == "kisa"``) also fits the offline refiner
-    when ``vcfg.refiner`` is enabled; the ablations never do. ``resume``: a training that finished there with the same settings is
-    loaded instead (an unfinished one is trained again from the start, as early stopping keeps its
-    best weights in memory only)."""
+    when ``vcfg.refiner`` is enabled; the ablations never do. ``resume``: a training that finished
+    there with the same settings is loaded instead (an unfinished one is trained again from the
+    start, as early stopping keeps its best weights in memory only)."""
     template = make_template(
         vcfg, vision_encoder, text_encoder, data.library, {**data.info, "variant": variant}, data.state_stats
     )

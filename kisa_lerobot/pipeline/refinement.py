@@ -15,8 +15,9 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
-from kisa_lerobot.metrics import aggregate
+from kisa_lerobot.metrics import aggregate, selection_score
 from kisa_lerobot.model.batch import EpisodeBatch
+from kisa_lerobot.model.inference import Segmentation
 from kisa_lerobot.model.refiner import (
     RefinerConfig,
     RefinerRule,
@@ -26,7 +27,7 @@ from kisa_lerobot.model.refiner import (
     split_outputs,
 )
 from kisa_lerobot.model.temporal import TemporalModule
-from kisa_lerobot.pipeline.episodes import LabelledEpisode
+from kisa_lerobot.pipeline.episodes import LabelledEpisode, episode_batch
 from kisa_lerobot.pipeline.predict import prediction_metrics, to_native
 
 
@@ -42,11 +43,13 @@ class FittedRefiner:
         doc = ckpt.refiner
         return cls(ckpt.build_refiner(device), RefinerRule(**doc["rule"]), doc.get("train", {}))
 
-    def segment(self, episode: LabelledEpisode):
+    def segment_inputs(self, inputs: torch.Tensor) -> Segmentation:
+        """The refined segmentation of one episode's per-frame inputs [T', D] (sampled timeline)."""
+        return refined_segmentation(*refiner_probabilities(self.module, inputs), self.rule)
+
+    def segment(self, episode: LabelledEpisode) -> Segmentation:
         """The refined ``Segmentation`` of one episode on its native frames."""
-        lp, kp = refiner_probabilities(self.module, episode.inputs)
-        seg = refined_segmentation(lp, kp, self.rule)
-        return to_native(seg, episode.indices, episode.length)
+        return to_native(self.segment_inputs(episode.inputs), episode.indices, episode.length)
 
 
 def keyframe_targets(batch: EpisodeBatch) -> torch.Tensor:
@@ -65,14 +68,6 @@ def refiner_loss(module: TemporalModule, batch: EpisodeBatch, config: RefinerCon
     return loss + config.keyframe_weight * key_loss
 
 
-def _batch(episodes: list[LabelledEpisode]) -> EpisodeBatch:
-    return EpisodeBatch.from_episodes(
-        [e.inputs.float() for e in episodes],
-        [e.segments for e in episodes],
-        [e.episode_index for e in episodes],
-    )
-
-
 def refiner_scores(probs, episodes, rule: RefinerRule, mirror_of=None) -> dict[str, float]:
     """Mean test figures (``prediction_metrics``) of the segmentations ``rule`` reads off ``probs``."""
     rows = [
@@ -87,14 +82,10 @@ def refiner_scores(probs, episodes, rule: RefinerRule, mirror_of=None) -> dict[s
     return {k: v["mean"] for k, v in aggregate(rows).items()}
 
 
-def _score(scores: dict[str, float]) -> float:
-    return 0.5 * (scores["strict_f1_100"] + scores["top1"])
-
-
 def best_rule(probs, episodes, rules: list[RefinerRule]) -> tuple[RefinerRule, dict[str, float]]:
     """The rule with the best validation score (ties: the earlier rule) and its figures."""
     scored = [(rule, refiner_scores(probs, episodes, rule)) for rule in rules]
-    return max(scored, key=lambda rs: _score(rs[1]))
+    return max(scored, key=lambda rs: selection_score(rs[1]))
 
 
 def fit_refiner(
@@ -122,7 +113,7 @@ def fit_refiner(
     bar = tqdm(range(1, config.steps + 1), desc="refiner", disable=not progress)
     for step in bar:
         picks = torch.randperm(len(train), generator=gen)[: config.batch_size].tolist()
-        loss = refiner_loss(module, _batch([train[i] for i in picks]), config)
+        loss = refiner_loss(module, episode_batch([train[i] for i in picks]), config)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
@@ -130,7 +121,7 @@ def fit_refiner(
         if step % config.val_every == 0 or step == config.steps:
             probs = [refiner_probabilities(module, e.inputs) for e in val]
             rule, figures = best_rule(probs, val, rules)
-            score = _score(figures)
+            score = selection_score(figures)
             history.append({"step": step, "train_loss": loss.item(), "val_score": score})
             bar.set_postfix(loss=f"{loss.item():.3f}", val=f"{score:.3f}")
             if best is None or score > best:
@@ -145,7 +136,7 @@ def fit_refiner(
     info = {
         "best_step": best_step,
         "stopped_at": history[-1]["step"],
-        "val_score": _score(chosen),
+        "val_score": selection_score(chosen),
         "val_strict_f1_100": chosen["strict_f1_100"],
         "val_top1": chosen["top1"],
         "val_episodes": len(val),

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from kisa_lerobot.cli import ConfigError, OutputExistsError
 from kisa_lerobot.data.ground_truth import NoAnnotationsError
-from kisa_lerobot.metrics import aggregate
+from kisa_lerobot.metrics import aggregate, selection_score
 from kisa_lerobot.model.batch import EpisodeBatch
 from kisa_lerobot.model.chain_alignment import DurationPrior
 from kisa_lerobot.model.inference import PeakConfig, segment_from_similarity
@@ -44,7 +44,7 @@ from kisa_lerobot.pipeline.checkpoint import (
     save_checkpoint,
 )
 from kisa_lerobot.pipeline.data_parallel import DataParallel, main_first
-from kisa_lerobot.pipeline.episodes import LabelledEpisode
+from kisa_lerobot.pipeline.episodes import LabelledEpisode, episode_batch
 from kisa_lerobot.pipeline.predict import (
     ChainSearchConfig,
     PeakSearchConfig,
@@ -92,7 +92,7 @@ class LoopConfig:
 
 def validation_score(entry: dict[str, float]) -> float:
     """The early-stopping score of a validation entry: mean of strict F1@100 and top-1."""
-    return 0.5 * (entry["val_strict_f1_100"] + entry["val_top1"])
+    return selection_score(entry, "val_")
 
 
 @dataclass
@@ -105,10 +105,7 @@ class TrainResult:
 
 
 def _batch(episodes: list[LabelledEpisode], picks: list[int], device) -> EpisodeBatch:
-    eps = [episodes[i] for i in picks]
-    return EpisodeBatch.from_episodes(
-        [e.inputs for e in eps], [e.segments for e in eps], [e.episode_index for e in eps]
-    ).to(device)
+    return episode_batch([episodes[i] for i in picks]).to(device)
 
 
 @torch.no_grad()
