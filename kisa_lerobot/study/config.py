@@ -15,11 +15,14 @@ from typing import Any
 
 from kisa_lerobot.cli import ConfigError
 
-ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
+ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt", "lisa_weak_lib", "lisa_kisa_lib"]
+SMALL_METHODS = ALL_METHODS[:5]  # quick / ci: the annotators in one setting (align_to_task)
 INSTRUCTION_MODES = ("subtask", "chain")  # CALVIN's protocol first: the study's headline mode
 KISA_LOSSES = ("library_wide", "paper")  # kisa-train's default loss, or the paper's
 
 BASE: dict[str, Any] = dict(
+    methods=SMALL_METHODS,
+    instruction_modes=list(INSTRUCTION_MODES),
     labelled_episodes=48,
     labelled_val_episodes=12,
     policy_episodes=100,
@@ -89,6 +92,19 @@ PRESETS: dict[str, dict[str, Any]] = {
         eval_chains=2,
     ),
     "quick": {},
+    # the quick preset's settings at the counts that separate the methods on 2 cores, with both
+    # annotation settings in one table (aligned to the instruction, and the paper's library-wide one)
+    "standard": dict(
+        methods=ALL_METHODS,
+        instruction_modes=["subtask"],  # CALVIN's protocol
+        labelled_episodes=80,
+        labelled_val_episodes=20,
+        policy_episodes=200,
+        kisa_steps=1200,
+        policy_steps=2000,
+        eval_chains=100,
+        eval_envs=8,
+    ),
     # paper-like counts and the paper's training settings (GPU if present)
     "full": dict(
         labelled_episodes=200,
@@ -117,6 +133,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_lr_schedule="constant",
         policy_action_history=True,
         lisa_instruction_view="tokens",
+        methods=ALL_METHODS,
         train_jobs=1,
         train_num_workers=4,
         eval_chains=1000,
@@ -127,17 +144,22 @@ PRESETS: dict[str, dict[str, Any]] = {
 @dataclass
 class StudyConfig:
     preset: str = "quick"
-    """ci (the test), quick (the README's main job, minutes on 2 cores) or full (paper-like counts)."""
+    """ci (the test), quick (the README's main job, minutes on 2 cores), standard (counts that separate
+    the methods, about two hours on 2 cores) or full (paper-like counts)."""
     output_dir: str | None = None
     """Default: outputs/lisa_kisa_study/<preset>."""
     seed: int = 0
     """Base seed: demos, KISA, the weak annotator; policy seeds are 0..policy_seeds-1."""
-    methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
-    instruction_modes: list[str] = field(default_factory=lambda: list(INSTRUCTION_MODES))
+    methods: list[str] = field(default_factory=list)
+    """What is trained and evaluated (empty: the preset's): lcbc, lisa (VQ skill discovery),
+    lisa_weak / lisa_kisa (annotations, aligned to the instruction unless --align_to_task=false),
+    lisa_gt (the oracle's annotations), lisa_weak_lib / lisa_kisa_lib (annotations from the whole
+    skill library, the paper's setting, whatever --align_to_task says; standard and full)."""
+    instruction_modes: list[str] = field(default_factory=list)
     """How evaluation instructs the policies; every checkpoint is evaluated in each mode, side by side:
     subtask (CALVIN's protocol: each subtask's instruction in turn, the policy reset at each) and chain
     (the whole chain's instruction once: the paper's "general instruction", as the demos are labelled).
-    Both in the held-out phrasings no demo contains."""
+    Both in the held-out phrasings no demo contains. Empty: the preset's (both; standard: subtask)."""
     eval_seed: int = 1000
     device: str = "auto"
     """auto = CUDA when available (KISA and lerobot-train), else CPU; evaluation runs on CPU."""
@@ -244,19 +266,26 @@ class Resolved:
 def resolve(cfg: StudyConfig) -> Resolved:
     if cfg.preset not in PRESETS:
         raise ConfigError(f"--preset must be one of {sorted(PRESETS)}, got {cfg.preset!r}.")
-    unknown = [m for m in cfg.methods if m not in ALL_METHODS]
-    if unknown or not cfg.methods:
-        raise ConfigError(f"--methods must be a non-empty subset of {ALL_METHODS}, got {cfg.methods}.")
-    modes = cfg.instruction_modes
+    preset = {**BASE, **PRESETS[cfg.preset]}
+    values = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
+    for k, v in preset.items():
+        if values[k] is None or (isinstance(v, list) and not values[k]):
+            values[k] = list(v) if isinstance(v, list) else v
+    methods, modes = values["methods"], values["instruction_modes"]
+    unknown = [m for m in methods if m not in ALL_METHODS]
+    if unknown or not methods or len(set(methods)) != len(methods):
+        raise ConfigError(f"--methods must be distinct values of {ALL_METHODS}, got {methods}.")
+    if not values["align_to_task"]:
+        twins = [m for m in methods if m.endswith("_lib") and m.removesuffix("_lib") in methods]
+        if twins:
+            raise ConfigError(
+                f"--methods {twins} repeat {[m.removesuffix('_lib') for m in twins]}: with "
+                "--align_to_task=false both annotate from the whole library; drop one of each pair."
+            )
     if not modes or any(m not in INSTRUCTION_MODES for m in modes) or len(set(modes)) != len(modes):
         raise ConfigError(
             f"--instruction_modes must be distinct values of {list(INSTRUCTION_MODES)}, got {modes}."
         )
-    preset = {**BASE, **PRESETS[cfg.preset]}
-    values = {f.name: getattr(cfg, f.name) for f in fields(cfg)}
-    for k, v in preset.items():
-        if values[k] is None:
-            values[k] = v
     values["output_dir"] = str(Path(cfg.output_dir or f"outputs/lisa_kisa_study/{cfg.preset}").resolve())
     from kisa_lerobot.sim.playtable.tasks import task_set
 

@@ -8,9 +8,11 @@ finished stages and refuses to mix configs:
      labelled set (train + held-out val) for KISA, a larger set for the policies (disjoint episode
      seeds), and the list of 5-task evaluation chains;
   b. kisa: KISA trained on the labelled set (``kisa_lerobot.pipeline.training.run_training``);
-  c. policy_data/{ground_truth,kisa,weak}: state-only copies of the policy demos whose skill
-     columns come from the oracle, KISA and the weak annotator (``kisa_lerobot.study.policy_data``);
-  d. policies/<method>/seed<k>: LCBC, LISA (vq), LISA+weak, LISA+KISA, LISA+GT with ``lerobot-train``;
+  c. policy_data/{ground_truth,kisa,weak,kisa_lib,weak_lib}: state-only copies of the policy demos
+     whose skill columns come from the oracle, KISA and the weak annotator, aligned to the instruction
+     or from the whole library (``kisa_lerobot.study.policy_data``);
+  d. policies/<method>/seed<k>: LCBC, LISA (vq), LISA+weak, LISA+KISA, LISA+GT (and the library-wide
+     LISA+weak / LISA+KISA) with ``lerobot-train``;
   e. eval/<mode>/<method>/seed<k>: all on the same chains and env seeds, CALVIN protocol (5-chains),
      in each instruction mode: subtask (CALVIN's) and chain (the paper's general instruction);
   f. results: results.md (Table-4 style per mode, mean ± std over seeds), results.csv, results.png.
@@ -23,8 +25,9 @@ from LeRobot's per-sample window queries; dropout 0, a cosine lr decay
 from 3e-3 and a state-only history (with few demos a decision transformer that sees its past actions
 copies them). On a CPU all runs of a stage go through one warm server
 (``kisa_lerobot.study.warm_train``) that imports LeRobot and MiniLM once and forks a child per run
-calling LeRobot's own ``lerobot_train.main()`` with the recorded argv. The small presets use
-Playtable's 8 articulated tasks: tens of demos cannot teach a policy all 34.
+calling LeRobot's own ``lerobot_train.main()`` with the recorded argv. Every preset but the full one
+uses Playtable's 8 articulated tasks: at a few hundred demos the policies complete only about half of
+even these first subtasks, so all 34 would leave every method near zero.
 """
 
 from __future__ import annotations
@@ -127,8 +130,9 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
         loss=paper_loss(loss) if r.kisa_loss == "paper" else loss,
         peak_search=PeakSearchConfig(criterion=r.kisa_peak_criterion),
         # the offline refiner labels the paper's setting (no instruction); aligned to the instruction
-        # the chain alignment places the segments, so none is trained
-        refiner=RefinerConfig(enabled=not r.align_to_task),
+        # the chain alignment places the segments, so none is trained unless a method labels from the
+        # whole library
+        refiner=RefinerConfig(enabled=uses_library_wide_kisa(r)),
         loop=LoopConfig(
             steps=steps,
             batch_size=r.kisa_batch_size,
@@ -142,6 +146,12 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
         ),
         device=r.device,
     )
+
+
+def uses_library_wide_kisa(r: Resolved) -> bool:
+    """Whether some method trains on KISA labels chosen from the whole library (the paper's setting)."""
+    needed = needed_variants(r.methods)
+    return "kisa_lib" in needed or ("kisa" in needed and not r.align_to_task)
 
 
 class Encoders:
@@ -327,6 +337,8 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
         labels = dict(METHOD_LABELS)
         if r.align_to_task:
             labels["lisa_weak"] = "LISA+weak (FT-, aligned)"
+            if any(m.endswith("_lib") for m in r.methods):
+                labels["lisa_kisa"] = "LISA+KISA (aligned)"
         groups = {mode: summarise_methods(per_mode, labels) for mode, per_mode in files.items()}
         quality = {k: v.get("quality") for k, v in data.items() if v.get("quality")}
         if data.get("kisa", {}).get("quality_instruction_only"):
@@ -344,6 +356,11 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
             notes.append(
                 "KISA and the weak annotator aligned to each demo's chain instruction (--align_to_task): "
                 "the instruction names the segments and their order, the annotator places the boundaries."
+            )
+        if any(m.endswith("_lib") for m in r.methods):
+            notes.append(
+                "library-wide rows: the paper's setting, skills chosen from the whole library by the "
+                "annotator alone (KISA through its offline refiner, the weak annotator from UVD keyframes)."
             )
         for k, q in quality.items():
             notes.append(
@@ -384,7 +401,7 @@ def run(cfg: StudyConfig) -> dict[str, Path]:
     demos = timed("demos", stage_demos, r, root)
     chains = timed("eval_chains", stage_chains, r, root)
     needed = needed_variants(r.methods)
-    kisa = timed("kisa", stage_kisa, r, root, demos, enc) if "kisa" in needed else None
+    kisa = timed("kisa", stage_kisa, r, root, demos, enc) if needed & {"kisa", "kisa_lib"} else None
     data = timed("policy_data", stage_policy_data, r, root, demos, kisa, enc)
     ckpts = timed("policies", stage_policies, r, root, data)
     files = timed("eval", stage_eval, r, root, chains, ckpts)

@@ -133,9 +133,10 @@ def _instruction_only(ds, results: dict, annotator) -> dict:
 def stage_policy_data(
     r: Resolved, root: Path, demos: dict[str, Path], kisa_ckpt: Path, enc: Encoders
 ) -> dict[str, dict]:
-    """c. The policy demos without cameras, with oracle / KISA / weak skill columns. Every preset
-    aligns both annotators to each demo's chain instruction (``align_to_task``): the instruction
-    names the segments and their order, the annotator places the boundaries."""
+    """c. The policy demos without cameras, with oracle / KISA / weak skill columns. ``kisa`` and
+    ``weak`` are aligned to each demo's chain instruction when ``align_to_task`` (every preset): the
+    instruction names the segments and their order, the annotator places the boundaries;
+    ``kisa_lib`` / ``weak_lib`` label from the whole skill library (the paper's setting)."""
     base = root / "policy_data"
     video_root = demos["policy_train"]
     gt_dir = base / "ground_truth"
@@ -149,34 +150,27 @@ def stage_policy_data(
     out = {"ground_truth": gt}
     cache = root / "embedding_cache"
 
-    def annotate_kisa():
+    def annotate_kisa(variant: str, align: bool) -> dict:
         from kisa_lerobot.data import open_dataset, read_annotations
         from kisa_lerobot.pipeline.annotator import KisaAnnotator
 
         annotator = KisaAnnotator.from_pretrained(kisa_ckpt, device=r.device, vision_encoder=enc.vision)
         ds = open_dataset(None, root=video_root)
         results = dict(
-            annotator.annotate_episodes(
-                ds, cache_dir=cache, progress=r.progress, align_to_task=r.align_to_task
-            )
+            annotator.annotate_episodes(ds, cache_dir=cache, progress=r.progress, align_to_task=align)
         )
         pred = {e: a.to_episode_annotation(e) for e, a in results.items()}
-        path = write_variant(
-            gt["root"], pred, annotator.library, base / "kisa" / "data", "local/playtable_policy_kisa", "kisa"
-        )
+        repo_id = f"local/playtable_policy_{variant}"
+        path = write_variant(gt["root"], pred, annotator.library, base / variant / "data", repo_id, "kisa")
         truth = read_annotations(ds)
-        out = {
-            "root": str(path),
-            "repo_id": "local/playtable_policy_kisa",
-            "quality": _annotation_quality(pred, truth),
-        }
-        if r.align_to_task:
+        out = {"root": str(path), "repo_id": repo_id, "quality": _annotation_quality(pred, truth)}
+        if align:
             out["quality_instruction_only"] = _annotation_quality(
                 _instruction_only(ds, results, annotator), truth
             )
         return out
 
-    def annotate_weak():
+    def annotate_weak(variant: str, align: bool) -> dict:
         from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
         from kisa_lerobot.encoders.cache import EmbeddingCache
         from kisa_lerobot.encoders.sampling import FrameSampling
@@ -199,59 +193,58 @@ def stage_policy_data(
         )
         weak = WeakAnnotator.fit(eps, enc.text.encode_texts(list(library.texts)), library, cfg, r.progress)
         chain = {}
-        if r.align_to_task:
+        if align:
             val = open_dataset(None, root=demos["labelled_test"])
             val_eps = load_labelled_episodes(
                 val, read_annotations(val), enc.vision, r.kisa_camera_key, sampling, EmbeddingCache(cache)
             )
             chain = weak.fit_chain_alignment(eps, val_eps)
         ds = open_dataset(None, root=video_root)
-        pred = weak.annotate_dataset(
-            ds, enc.vision, r.kisa_camera_key, sampling, cache, r.progress, r.align_to_task
-        )
+        pred = weak.annotate_dataset(ds, enc.vision, r.kisa_camera_key, sampling, cache, r.progress, align)
+        repo_id = f"local/playtable_policy_{variant}"
         path = write_variant(
             gt["root"],
             pred,
             library,
-            base / "weak" / "data",
-            "local/playtable_policy_weak",
-            "weak:ft-aligned" if r.align_to_task else "weak:uvd+ft-",
+            base / variant / "data",
+            repo_id,
+            "weak:ft-aligned" if align else "weak:uvd+ft-",
             {**cfg.to_dict(), "chain_alignment": chain},
         )
         return {
             "root": str(path),
-            "repo_id": "local/playtable_policy_weak",
+            "repo_id": repo_id,
             "quality": _annotation_quality(pred, read_annotations(ds)),
         }
 
     needed = needed_variants(r.methods)
-    if "kisa" in needed:
-        out["kisa"] = run_stage(
-            Stage(
-                "policy_data/kisa",
-                base / "kisa",
-                {"source": str(video_root), "checkpoint": str(kisa_ckpt), "align_to_task": r.align_to_task},
-            ),
-            annotate_kisa,
-        )
-    if "weak" in needed:
-        out["weak"] = run_stage(
-            Stage(
-                "policy_data/weak",
-                base / "weak",
-                {
-                    "source": str(video_root),
-                    "labelled": str(demos["labelled_train"]),
-                    "ft_steps": r.weak_ft_steps,
-                    "num_frames": r.kisa_num_frames,
-                    "image_size": r.kisa_image_size,
-                    "seed": r.seed,
-                    "align_to_task": r.align_to_task,
-                },
-            ),
-            annotate_weak,
+    weak_conf = {
+        "source": str(video_root),
+        "labelled": str(demos["labelled_train"]),
+        "ft_steps": r.weak_ft_steps,
+        "num_frames": r.kisa_num_frames,
+        "image_size": r.kisa_image_size,
+        "seed": r.seed,
+    }
+    for variant, align in variant_alignment(r.align_to_task).items():
+        if variant not in needed:
+            continue
+        if variant.startswith("kisa"):
+            conf = {"source": str(video_root), "checkpoint": str(kisa_ckpt), "align_to_task": align}
+            work = annotate_kisa
+        else:
+            conf, work = {**weak_conf, "align_to_task": align}, annotate_weak
+        out[variant] = run_stage(
+            Stage(f"policy_data/{variant}", base / variant, conf),
+            lambda work=work, variant=variant, align=align: work(variant, align),
         )
     return out
+
+
+def variant_alignment(align_to_task: bool) -> dict[str, bool]:
+    """Annotated variant -> whether its annotator is aligned to each demo's instruction: ``kisa`` and
+    ``weak`` follow ``--align_to_task``, the ``_lib`` ones always label from the whole library."""
+    return {"kisa": align_to_task, "weak": align_to_task, "kisa_lib": False, "weak_lib": False}
 
 
 def needed_variants(methods: list[str]) -> set[str]:

@@ -26,6 +26,8 @@ METHODS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "lisa_weak": ("lisa", ("--policy.skill_source=annotations",), "weak"),
     "lisa_kisa": ("lisa", ("--policy.skill_source=annotations",), "kisa"),
     "lisa_gt": ("lisa", ("--policy.skill_source=annotations",), "ground_truth"),
+    "lisa_weak_lib": ("lisa", ("--policy.skill_source=annotations",), "weak_lib"),
+    "lisa_kisa_lib": ("lisa", ("--policy.skill_source=annotations",), "kisa_lib"),
 }
 METHOD_LABELS = {
     "lcbc": "LCBC",
@@ -33,6 +35,8 @@ METHOD_LABELS = {
     "lisa_weak": "LISA+weak (UVD+FT-)",
     "lisa_kisa": "LISA+KISA",
     "lisa_gt": "LISA+GT (oracle)",
+    "lisa_weak_lib": "LISA+weak (UVD+FT-, library-wide)",
+    "lisa_kisa_lib": "LISA+KISA (library-wide, refined)",
 }
 
 

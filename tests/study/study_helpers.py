@@ -11,14 +11,16 @@ REPO = Path(__file__).resolve().parents[2]
 RECIPE = REPO / "recipes" / "train_lisa_kisa.py"
 
 
-def run_recipe(output_dir: Path, *extra: str, timeout: int = 1800) -> subprocess.CompletedProcess:
+def run_recipe(
+    output_dir: Path, *extra: str, timeout: int = 1800, preset: str = "ci"
+) -> subprocess.CompletedProcess:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
     proc = subprocess.run(
         [
             sys.executable,
             str(RECIPE),
             "--preset",
-            "ci",
+            preset,
             f"--output_dir={output_dir}",
             "--progress=false",
             *extra,

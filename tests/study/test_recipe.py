@@ -117,3 +117,38 @@ def test_changed_config_is_refused(study_run):
     )
     assert proc.returncode != 0 and "was finished with a different config" in proc.stderr
     assert "train_episodes" in proc.stderr  # the differing key is named
+
+
+def test_standard_preset_on_tiny_counts_tables_both_annotation_settings(tmp_path):
+    """The standard preset's own settings (seven methods, subtask mode only, the annotators aligned to
+    the instruction and from the whole library) with the ci preset's counts."""
+    from kisa_lerobot.pipeline.checkpoint import REFINER_FILE
+    from kisa_lerobot.study.config import ALL_METHODS, PRESETS
+
+    counts = [f"--{k}={v}" for k, v in PRESETS["ci"].items()]
+    root = tmp_path / "standard"
+    run_recipe(root, *counts, preset="standard")
+    md = (root / "results" / "results.md").read_text()
+    assert "(subtask mode)" in md and "(chain mode)" not in md
+    for label in (
+        "LISA+KISA (aligned)",
+        "LISA+KISA (library-wide, refined)",
+        "LISA+weak (UVD+FT-, library-wide)",
+    ):
+        assert f"| {label} |" in md
+    rows = list(csv.DictReader((root / "results" / "results.csv").open()))
+    assert [(r["instruction_mode"], r["method"]) for r in rows] == [("subtask", m) for m in ALL_METHODS]
+    assert (root / "kisa" / "checkpoint" / REFINER_FILE).is_file()  # the library-wide labels are refined
+    stages = {str(d.relative_to(root)) for d in _stage_dirs(root)}
+    assert {f"policy_data/{v}" for v in ("ground_truth", "kisa", "weak", "kisa_lib", "weak_lib")} <= stages
+    conf = {
+        v: json.loads((root / "policy_data" / v / "stage_config.json").read_text())["config"]["align_to_task"]
+        for v in ("kisa", "weak", "kisa_lib", "weak_lib")
+    }
+    assert conf == {"kisa": True, "weak": True, "kisa_lib": False, "weak_lib": False}
+    library = read_skill_library(root / "policy_data/ground_truth/data")
+    demos = open_dataset(root=root / "demos/policy/data/train")
+    for variant in ("kisa_lib", "weak_lib"):  # every segment labelled with a skill of the library
+        labels = read_annotations(open_dataset(root=root / "policy_data" / variant / "data"))
+        assert set(labels) == set(range(demos.meta.total_episodes))
+        assert all(0 <= s.skill < len(library) for a in labels.values() for s in a.segments)

@@ -142,6 +142,17 @@ def test_presets_override_one_base_and_flags_override_presets():
     assert resolve(StudyConfig(preset="full")).policy_dropout is None  # the policies' own default
     with pytest.raises(ValueError, match="--preset must be one of"):
         resolve(StudyConfig(preset="huge"))
+    # list fields: empty = the preset's; the standard preset tables both annotation settings
+    standard = resolve(StudyConfig(preset="standard"))
+    assert standard.methods[-2:] == ["lisa_weak_lib", "lisa_kisa_lib"] and standard.instruction_modes == [
+        "subtask"
+    ]
+    assert resolve(StudyConfig(preset="standard", methods=["lcbc"])).methods == ["lcbc"]
+    assert "lisa_kisa_lib" not in ci.methods and ci.instruction_modes == ["subtask", "chain"]
+    with pytest.raises(ValueError, match="drop one of each pair"):  # both would label from the library
+        resolve(StudyConfig(preset="standard", align_to_task=False))
+    with pytest.raises(ValueError, match="--methods must be distinct values"):
+        resolve(StudyConfig(preset="quick", methods=["lcbc", "lcbc"]))
 
 
 def test_kisa_camera_key_and_motion_reach_the_demos_and_kisa(tmp_path):
