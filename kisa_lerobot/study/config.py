@@ -137,6 +137,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         train_jobs=1,
         train_num_workers=4,
         eval_chains=1000,
+        eval_envs=8,  # as the standard preset: one batched policy forward for 8 environments
     ),
 }
 

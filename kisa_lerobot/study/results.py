@@ -163,9 +163,7 @@ def _bars(summaries: Sequence[MethodSummary], ax1, ax2, mode: str) -> None:
         capsize=3,
         color=colors,
     )
-    ax2.set_xticks(
-        np.arange(n), [s.label.split(" ")[0] for s in summaries], rotation=30, ha="right", fontsize=8
-    )
+    ax2.set_xticks(np.arange(n), [s.label.replace(" (", "\n(") for s in summaries], rotation=90, fontsize=7)
     ax2.set_ylabel("average length (of 5)")
     ax2.set_ylim(
         0, max(1.0, 1.15 * max((s.mean("avg_len") + s.std("avg_len") for s in summaries), default=1))
