@@ -97,8 +97,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "standard": dict(
         methods=ALL_METHODS,
         instruction_modes=["subtask"],  # CALVIN's protocol
-        labelled_episodes=80,
-        labelled_val_episodes=20,
+        labelled_episodes=300,  # what library-wide KISA gains most from (docs/results.md)
+        labelled_val_episodes=40,
         policy_episodes=200,
         kisa_steps=1200,
         policy_steps=2000,
