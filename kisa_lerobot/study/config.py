@@ -146,7 +146,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 class StudyConfig:
     preset: str = "quick"
     """ci (the test), quick (the README's main job, minutes on 2 cores), standard (counts that separate
-    the methods, about two hours on 2 cores) or full (paper-like counts)."""
+    the methods, about an hour on 2 cores; both annotation settings) or full (paper-like counts)."""
     output_dir: str | None = None
     """Default: outputs/lisa_kisa_study/<preset>."""
     seed: int = 0
