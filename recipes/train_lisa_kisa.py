@@ -1,7 +1,7 @@
 """The paper's policy study (Table 4) on Playtable, end to end, in one command:
 
     bash .ci/uv run python recipes/train_lisa_kisa.py --preset quick   # the README's main job
-    bash .ci/uv run python recipes/train_lisa_kisa.py --preset standard  # both annotation settings, 2-3 h
+    bash .ci/uv run python recipes/train_lisa_kisa.py --preset standard  # both annotation settings, ~1 h
     bash .ci/uv run python recipes/train_lisa_kisa.py --preset full    # paper-like counts (GPU if present)
     bash .ci/uv run python recipes/train_lisa_kisa.py --preset quick --policy_steps=300 --eval_chains=50
 

@@ -40,7 +40,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from kisa_lerobot.study.config import Resolved, StudyConfig, resolve
-from kisa_lerobot.study.policy_data import needed_variants, stage_policy_data
+from kisa_lerobot.study.policy_data import needed_variants, stage_policy_data, variant_alignment
 from kisa_lerobot.study.stages import Stage, run_stage
 
 
@@ -150,8 +150,8 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
 
 def uses_library_wide_kisa(r: Resolved) -> bool:
     """Whether some method trains on KISA labels chosen from the whole library (the paper's setting)."""
-    needed = needed_variants(r.methods)
-    return "kisa_lib" in needed or ("kisa" in needed and not r.align_to_task)
+    aligned = variant_alignment(r.align_to_task)
+    return any(v.startswith("kisa") and not aligned[v] for v in needed_variants(r.methods))
 
 
 class Encoders:
@@ -334,10 +334,11 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
     }
 
     def work():
+        library_wide_rows = any(m.endswith("_lib") for m in r.methods)
         labels = dict(METHOD_LABELS)
         if r.align_to_task:
             labels["lisa_weak"] = "LISA+weak (FT-, aligned)"
-            if any(m.endswith("_lib") for m in r.methods):
+            if library_wide_rows:
                 labels["lisa_kisa"] = "LISA+KISA (aligned)"
         groups = {mode: summarise_methods(per_mode, labels) for mode, per_mode in files.items()}
         quality = {k: v.get("quality") for k, v in data.items() if v.get("quality")}
@@ -357,7 +358,7 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
                 "KISA and the weak annotator aligned to each demo's chain instruction (--align_to_task): "
                 "the instruction names the segments and their order, the annotator places the boundaries."
             )
-        if any(m.endswith("_lib") for m in r.methods):
+        if library_wide_rows:
             notes.append(
                 "library-wide rows: the paper's setting, skills chosen from the whole library by the "
                 "annotator alone (KISA through its offline refiner, the weak annotator from UVD keyframes)."

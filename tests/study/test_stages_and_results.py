@@ -144,9 +144,8 @@ def test_presets_override_one_base_and_flags_override_presets():
         resolve(StudyConfig(preset="huge"))
     # list fields: empty = the preset's; the standard preset tables both annotation settings
     standard = resolve(StudyConfig(preset="standard"))
-    assert standard.methods[-2:] == ["lisa_weak_lib", "lisa_kisa_lib"] and standard.instruction_modes == [
-        "subtask"
-    ]
+    assert standard.methods[-2:] == ["lisa_weak_lib", "lisa_kisa_lib"]
+    assert standard.instruction_modes == ["subtask"]
     assert resolve(StudyConfig(preset="standard", methods=["lcbc"])).methods == ["lcbc"]
     assert "lisa_kisa_lib" not in ci.methods and ci.instruction_modes == ["subtask", "chain"]
     with pytest.raises(ValueError, match="drop one of each pair"):  # both would label from the library
