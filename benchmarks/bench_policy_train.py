@@ -39,6 +39,8 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("WANDB_MODE", "disabled")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from kisa_lerobot.lerobot_compat import TRACKING_OFF  # noqa: E402
+
 POLICIES = {
     "lisa": ["--policy.type=lisa", "--policy.skill_source=annotations"],
     "lisa_vq": ["--policy.type=lisa", "--policy.skill_source=vq"],
@@ -162,7 +164,7 @@ def train_argv(cfg: BenchConfig, root: Path, loading: str, steps: int, out: Path
         "--seed=0",
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
-        "--wandb.enable=false",
+        *TRACKING_OFF,
         f"--policy.window_loading={loading}",
         f"--policy.action_history={str(cfg.action_history).lower()}",
         "--dataset.video_backend=pyav",

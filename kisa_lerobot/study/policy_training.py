@@ -19,6 +19,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from kisa_lerobot.lerobot_compat import TRACKING_OFF
+
 # method -> (policy type, extra lerobot-train flags, which dataset variant it trains on)
 METHODS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "lcbc": ("lcbc", (), "ground_truth"),
@@ -119,7 +121,7 @@ class PolicyRun:
             f"--batch_size={self.batch_size}",
             f"--policy.device={self.device}",
             f"--num_workers={self.num_workers}",
-            "--wandb.enable=false",
+            *TRACKING_OFF,
             "--policy.push_to_hub=false",
             *tuned,
             *self.extra_args,

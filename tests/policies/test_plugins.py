@@ -27,6 +27,7 @@ from lerobot.utils.collate import lerobot_collate_fn
 from lerobot.utils.import_utils import register_third_party_plugins
 
 from kisa_lerobot.data.columns import SKILL_INDEX
+from kisa_lerobot.lerobot_compat import TRACKING_OFF
 from kisa_lerobot.policy_common.annotations import AnnotationColumnsMissingError
 
 LEROBOT_TRAIN = Path(sys.executable).parent / "lerobot-train"
@@ -70,7 +71,7 @@ def _env_observation(batch_size: int, task: str, step: int) -> dict:
 @pytest.fixture(scope="module")
 def lisa_run(annotated_dataset_root, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("lisa_train") / "run"
-    common = ["--num_workers=0", "--wandb.enable=false", "--log_freq=1"]
+    common = ["--num_workers=0", *TRACKING_OFF, "--log_freq=1"]
     _train(
         [
             "--policy.type=lisa",

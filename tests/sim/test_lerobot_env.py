@@ -1,5 +1,6 @@
 """The Playtable LeRobot env plugin: discovery, LeRobot's env factory, its observation pipeline, and a
-real `lerobot-eval` run on a (randomly initialised, tiny) ACT checkpoint."""
+real `lerobot-eval` run on a (randomly initialised, tiny) ACT checkpoint, on the installed LeRobot
+(0.6: `create_envs`, 0.7: `sim_settings()`; CI runs this file on both)."""
 
 from __future__ import annotations
 
@@ -9,16 +10,32 @@ import subprocess
 import sys
 from pathlib import Path
 
+import lerobot.envs.utils as env_utils
 import numpy as np
 import pytest
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env, make_env_config
-from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
+from lerobot.envs.utils import env_to_policy_features
 from lerobot.utils.import_utils import register_third_party_plugins
 
+from kisa_lerobot.lerobot_compat import ENVS_FROM_SIM_SETTINGS
+from kisa_lerobot.sim.playtable.chain_protocol import chain_results, chain_results_from
 from kisa_lerobot.sim.playtable.chains import chain_instruction, is_valid_chain, sample_chain, sample_chains
 
 VENV_BIN = Path(sys.executable).parent
+
+
+def only_env(envs: dict):
+    """make_env's one vector env: {"playtable": {0: env}} on 0.6, {"Playtable-v0": {0: env}} on 0.7."""
+    ((suite,),) = [tuple(envs)]
+    return envs[suite][0]
+
+
+def chain_envs(vec) -> list:
+    """The `ChainEpisode`s of an in-process vector env from LeRobot's make_env (tests look inside)."""
+    if ENVS_FROM_SIM_SETTINGS:
+        return list(vec._envs)
+    return [frozen.env for frozen in vec.env.envs]  # 0.6: each in LeRobot's FreezeAfterEpisodeEnd
 
 
 def test_plugin_is_discovered_like_lerobot_eval_does():
@@ -38,34 +55,68 @@ def test_plugin_is_discovered_like_lerobot_eval_does():
 def test_make_env_chain_per_seed_and_preprocess_observation():
     register_third_party_plugins()
     cfg = make_env_config("playtable", static_size=64, subtask_steps=3)
-    vec = make_env(cfg, n_envs=2, use_async_envs=False)["playtable"][0]
+    vec = only_env(make_env(cfg, n_envs=2, use_async_envs=False))
     try:
-        obs, _ = vec.reset(seed=[5, 6], options={NEW_ROLLOUT_OPTION: True})
+        obs, _ = vec.reset(seed=[5, 6])
         # Each episode is the chain sampled from its seed; the task string is its whole instruction.
-        chains = vec.get_attr("chain")
+        chains = [env.chain for env in chain_envs(vec)]
         for s, (state, tasks) in zip((5, 6), chains, strict=True):
             assert (state, tasks) == sample_chain(np.random.default_rng(s), 5)
             assert is_valid_chain(state, tasks)
         assert list(vec.call("task_description")) == [chain_instruction(t) for _, t in chains]
         assert vec.call("_max_episode_steps")[0] == 5 * 3
+        # what lerobot-eval's rollout does with the env's observations, on either release
+        canonical = vec.metadata.get("canonical_observations", False)
+        prepare = env_utils.prepare_canonical_observation if canonical else env_utils.preprocess_observation
         for step in range(4):
-            batch = preprocess_observation(obs)
+            batch = prepare(obs)
             assert batch["observation.images.static"].shape == (2, 3, 64, 64)
             assert batch["observation.images.gripper"].shape == (2, 3, 84, 84)
+            assert 0.0 <= float(batch["observation.images.static"].min())
+            assert float(batch["observation.images.static"].max()) <= 1.0
             assert batch["observation.state"].shape == (2, 8)
             assert batch["observation.environment_state"].shape == (2, 24)
-            assert (
-                0.0
-                <= float(batch["observation.images.static"].min())
-                <= float(batch["observation.images.static"].max())
-                <= 1.0
-            )
             obs, _, terminated, truncated, info = vec.step(np.zeros((2, 7), np.float32))
             # Doing nothing fails the first subtask exactly when its 3-step budget is used up.
             assert not terminated.any()
             assert truncated.all() == (step >= 2)
-        assert not any(info["final_info"]["is_success"])
+            assert list(info["metrics"]["subtasks_done"]) == [0.0, 0.0]
+        assert not any(info.get("final_info", info)["is_success"])
     finally:
+        vec.close()
+
+
+def test_lerobot_07_describes_the_env_with_named_dimensions():
+    """0.7's sim settings: relative actions at 15 Hz, CALVIN's names for the state and action."""
+    from kisa_lerobot.sim.playtable.state import ACTION_NAMES, ROBOT_OBS_NAMES
+
+    register_third_party_plugins()
+    cfg = make_env_config("playtable", static_size=32, gripper_camera=False, subtask_steps=2)
+    settings = cfg.sim_settings()
+    assert settings["fps"] == 15 and settings["control_mode"] == "delta"
+    assert settings["state_names"] == list(ROBOT_OBS_NAMES) and settings["action_names"] == list(ACTION_NAMES)
+    if not ENVS_FROM_SIM_SETTINGS:
+        return  # 0.6 has no descriptor; the rest is 0.7's
+    vec = only_env(make_env(cfg, n_envs=1, use_async_envs=False))
+    try:
+        names = {f.name: f.names for f in vec.descriptor.features}
+        assert names["observation.state"] == ROBOT_OBS_NAMES
+        assert vec.descriptor.action_feature.names == ACTION_NAMES
+        assert vec.descriptor.max_episode_steps == 5 * 2
+    finally:
+        vec.close()
+
+
+def test_lerobot_07_refuses_subtask_mode_in_worker_processes():
+    """In 0.7 a worker's instruction reaches the policy only at reset: subtask mode needs envs in-process."""
+    if not ENVS_FROM_SIM_SETTINGS:
+        pytest.skip("LeRobot 0.6's async vector env reads the instruction every step")
+    register_third_party_plugins()
+    cfg = make_env_config(
+        "playtable", static_size=16, gripper_camera=False, instruction_mode="subtask", subtask_steps=2
+    )
+    with pytest.raises(RuntimeError, match="use_async_envs=false"):
+        vec = only_env(make_env(cfg, n_envs=2, use_async_envs=True))
         vec.close()
 
 
@@ -130,7 +181,8 @@ def test_lerobot_policy_drives_our_evaluator(tiny_act):
 
 
 def test_lerobot_eval_runs_on_the_plugin(tmp_path, tiny_act):
-    """A real lerobot-eval subprocess: plugin discovery, env creation, rollouts, metrics."""
+    """A real lerobot-eval subprocess in CALVIN's subtask mode: plugin discovery, env creation,
+    rollouts, metrics (on 0.7 each episode's subtasks done in eval_info.json)."""
     ckpt = tiny_act[3]
     out = tmp_path / "eval"
     env = {**os.environ, "MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1"}
@@ -142,6 +194,7 @@ def test_lerobot_eval_runs_on_the_plugin(tmp_path, tiny_act):
         "--env.static_size=64",
         "--env.gripper_camera=false",
         "--env.subtask_steps=3",
+        "--env.instruction_mode=subtask",
         "--eval.n_episodes=2",
         "--eval.batch_size=2",
         "--eval.use_async_envs=false",
@@ -154,6 +207,8 @@ def test_lerobot_eval_runs_on_the_plugin(tmp_path, tiny_act):
     overall = info["overall"]
     assert overall["n_episodes"] == 2
     assert overall["pc_success"] == 0.0  # an untrained policy with 3 steps per subtask finishes no chain
+    if ENVS_FROM_SIM_SETTINGS:
+        assert chain_results(info, 5) == {"num_chains": 2, "success_at": [0.0] * 5, "avg_len": 0.0}
 
 
 def test_lerobot_eval_in_subtask_mode_resets_per_subtask_and_reports_success_at_k(caplog, one_torch_thread):
@@ -182,7 +237,7 @@ def test_lerobot_eval_in_subtask_mode_resets_per_subtask_and_reports_success_at_
         task_set="articulated",
         subtask_steps=70,
     )
-    vec = make_env(cfg, n_envs=2, use_async_envs=False)["playtable"][0]
+    vec = only_env(make_env(cfg, n_envs=2, use_async_envs=False))
     policy = untrained_policy("lcbc")
     pre, post = make_pre_post_processors(policy.config, dataset_stats=None)
     env_pre, env_post = make_env_pre_post_processors(env_cfg=cfg, policy_cfg=policy.config)
@@ -192,22 +247,22 @@ def test_lerobot_eval_in_subtask_mode_resets_per_subtask_and_reports_success_at_
     def expert_driven(batch, **kwargs):
         lcbc_select(batch)  # LCBC's own history update, what lerobot-eval's rollout drives
         seen.append((list(batch["task"]), policy.history.steps.tolist()))
-        return torch.from_numpy(np.stack(vec.call("expert_action")))
+        return torch.from_numpy(np.stack([env.expert_action() for env in chain_envs(vec)]))
 
     policy.select_action = expert_driven
     try:
         info = eval_policy(vec, policy, env_pre, env_post, pre, post, n_episodes=2, start_seed=11)
-        chains = vec.get_attr("chain")
+        chains = [env.chain for env in chain_envs(vec)]
     finally:
         with caplog.at_level(logging.INFO, logger="kisa_lerobot.sim.playtable.chain_protocol"):
             vec.close()
     done = [int(e["sum_reward"]) for e in info["per_episode"]]
-    assert vec.results() == {
-        "num_chains": 2,
-        "success_at": [float(np.mean(np.array(done) >= k)) for k in (1, 2, 3)],
-        "avg_len": float(np.mean(done)),
-    }
-    assert "success at 1: " in caplog.text and "subtask instructions" in caplog.text
+    if ENVS_FROM_SIM_SETTINGS:  # 0.7 keeps each episode's last `subtasks_done` metric
+        assert [e["metrics"]["subtasks_done"] for e in info["per_episode"]] == done
+        assert chain_results(info, 3) == chain_results_from(done, 3)
+    else:  # 0.6: the env's wrapper counts the chains and logs CALVIN's figures when closed
+        assert vec.results() == chain_results_from(done, 3)
+        assert "success at 1: " in caplog.text and "subtask instructions" in caplog.text
     restarts = 0
     for slot, (_, tasks) in enumerate(chains):
         told = [s[0][slot] for s in seen]

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from kisa_lerobot.lerobot_compat import TRACKING_OFF
 from kisa_lerobot.study.results import bar_plot, markdown_table, summarise_methods, write_csv
 from kisa_lerobot.study.stages import Stage, StageConfigMismatchError, run_stage
 
@@ -83,7 +84,7 @@ def test_lerobot_train_command_has_the_required_flags(tmp_path):
         "--policy.skill_source=annotations",
         "--seed=2",
         "--num_workers=0",
-        "--wandb.enable=false",
+        *TRACKING_OFF,
         "--policy.push_to_hub=false",
         "--policy.device=cpu",
     ):

@@ -156,13 +156,20 @@ class ChainEpisode(gym.Wrapper):
             "subtask_steps_used": self._used,
             "chain_failed": failed,
             "idle": False,
+            # LeRobot 0.7 keeps each episode's last value of these in eval_info.json (per_episode)
+            "metrics": {"subtasks_done": float(self._k)},
         }
 
     # ------------------------------------------------------------------ what the policy is told
     @property
+    def task_description(self) -> str:
+        """The current instruction, a string: LeRobot 0.7's vector env reads it as an attribute."""
+        return self.env.get_wrapper_attr("task_description")()
+
+    @property
     def task(self) -> str:
         """LeRobot looks for `task` besides `task_description`; both are the current instruction."""
-        return self.env.get_wrapper_attr("task_description")()
+        return self.task_description
 
     # ------------------------------------------------------------------ scripted expert
     def expert_action(self) -> np.ndarray:
@@ -234,13 +241,7 @@ class ChainResults(gym.vector.VectorWrapper):
 
     def results(self) -> dict[str, Any]:
         """{"num_chains", "success_at" (fractions, k = 1..chain_length), "avg_len"}."""
-        done = np.asarray(self.subtasks_done)
-        n = len(done)
-        return {
-            "num_chains": n,
-            "success_at": [float(np.mean(done >= k)) if n else 0.0 for k in range(1, self.chain_length + 1)],
-            "avg_len": float(done.mean()) if n else 0.0,
-        }
+        return chain_results_from(self.subtasks_done, self.chain_length)
 
     def close(self, **kwargs):
         if self.subtasks_done and not self._reported:
@@ -253,3 +254,32 @@ class ChainResults(gym.vector.VectorWrapper):
             )
             self._reported = True
         return self.env.close(**kwargs)
+
+
+def chain_results_from(subtasks_done: Iterable[int], chain_length: int) -> dict[str, Any]:
+    """CALVIN's figures from the subtasks each chain got done: {"num_chains", "success_at"
+    (fractions of chains with >= k done, k = 1..chain_length), "avg_len"}."""
+    done = np.asarray(list(subtasks_done))
+    n = len(done)
+    return {
+        "num_chains": n,
+        "success_at": [float(np.mean(done >= k)) if n else 0.0 for k in range(1, chain_length + 1)],
+        "avg_len": float(done.mean()) if n else 0.0,
+    }
+
+
+def chain_results(eval_info: dict, chain_length: int) -> dict[str, Any]:
+    """CALVIN's figures from a LeRobot 0.7 evaluation of `--env.type=playtable`: its eval_info.json
+    (parsed), or `eval_policy`'s return value, whose episodes keep their last `subtasks_done` metric."""
+    if "per_episode" in eval_info:
+        episodes = eval_info["per_episode"]
+    else:  # eval_info.json: per_task[i]["metrics"]["per_episode"]
+        episodes = [e for task in eval_info.get("per_task", []) for e in task["metrics"]["per_episode"]]
+    try:
+        done = [int(e["metrics"]["subtasks_done"]) for e in episodes]
+    except KeyError as e:
+        raise ValueError(
+            "eval_info has no per-episode `subtasks_done` metric: it comes from lerobot-eval on LeRobot >= 0.7 "
+            "with --env.type=playtable (on 0.6 the env logs CALVIN's figures when it closes)."
+        ) from e
+    return chain_results_from(done, chain_length)

@@ -438,7 +438,8 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu:
 
     class DemoDataset(LeRobotDataset):
         @staticmethod
-        def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
+        def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, queue_maxsize, encoder_threads, *_):
+            # *_: LeRobot 0.7 adds drop_on_full (this encoder never drops frames)
             return EpisodeVideoEncoder(fps, rgb_encoder, encoder_threads, cpu=cpu)
 
     from kisa_lerobot.sim.playtable.embodiments import get_embodiment

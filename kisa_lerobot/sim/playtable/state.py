@@ -30,6 +30,26 @@ ROBOT_OBS_DIM = 8
 
 ACTION_DIM = 7  # dpos (3), deuler (3), gripper (-1 close / 1 open), each in [-1, 1]
 
+# What each dimension is, as datasets (`names`) and LeRobot's env descriptors name them; CALVIN's
+# words for robot_obs / scene_obs / rel_actions, in CALVIN's order.
+_EULER = ("roll", "pitch", "yaw")
+ROBOT_OBS_NAMES = (
+    *(f"tcp_{a}" for a in "xyz"),
+    *(f"tcp_{a}" for a in _EULER),
+    "gripper_opening_width",
+    "gripper_action",
+)
+SCENE_OBS_NAMES = (
+    "sliding_door",
+    "drawer",
+    "button",
+    "switch",
+    "lightbulb",
+    "green_light",
+    *(f"{color}_block_{a}" for color in BLOCKS for a in (*"xyz", *_EULER)),
+)
+ACTION_NAMES = (*(f"d_tcp_{a}" for a in "xyz"), *(f"d_tcp_{a}" for a in _EULER), "gripper")
+
 # Names a block's contacts are reported with: one label per *link* of CALVIN's scene. CALVIN's
 # fixed table is one body whose links are the desk with the cabinet housing (base_link), the shelf
 # behind the sliding door (plank_link), the drawer, the sliding door, the button and the switch;

@@ -19,6 +19,12 @@ subtasks. `python -m kisa_lerobot.sim.playtable.evaluation` resets any policy pe
 Observations map to LeRobot keys as every dataset written by the demo generator names them:
 pixels/static -> observation.images.static, pixels/gripper -> observation.images.gripper,
 agent_pos -> observation.state, environment_state -> observation.environment_state.
+
+LeRobot 0.6 builds the envs through `create_envs` (a gymnasium vector env, wrapped to log success at
+1..chain_length when closed); 0.7 through `sim_settings()`: the gymnasium id `GYM_ID` under
+LeRobot's own `lerobot.sim` vector env, which records each episode's `subtasks_done` metric in
+eval_info.json (`chain_results` turns those into CALVIN's figures). There, subtask mode needs
+`--eval.use_async_envs=false` (`kisa_lerobot.lerobot_compat.require_live_instruction`).
 """
 
 from __future__ import annotations
@@ -31,10 +37,20 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
-from kisa_lerobot.sim.playtable.state import ACTION_DIM, ROBOT_OBS_DIM, SCENE_OBS_DIM
+from kisa_lerobot.lerobot_compat import ENVS_FROM_SIM_SETTINGS, require_live_instruction
+from kisa_lerobot.sim.playtable.state import (
+    ACTION_DIM,
+    ACTION_NAMES,
+    ROBOT_OBS_DIM,
+    ROBOT_OBS_NAMES,
+    SCENE_OBS_DIM,
+)
 
 PLAYTABLE_CONTROL_HZ = 15  # kisa_lerobot.sim.playtable.env.CONTROL_HZ (checked when envs are made)
 GRIPPER_CAMERA_SIZE = 84
+# The chain env as gymnasium registers it for LeRobot 0.7's "gym" simulator integration, which
+# imports the package before the slash to find it.
+GYM_ID = "lerobot_env_playtable/Playtable-v0"
 
 
 @EnvConfig.register_subclass("playtable")
@@ -91,14 +107,37 @@ class PlaytableEnvConfig(EnvConfig):
             "embodiment": self.embodiment,
         }
 
-    def create_envs(
-        self, n_envs: int, use_async_envs: bool = False
-    ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
-        from lerobot.envs.utils import freeze_after_episode_end
+    @property
+    def chain_env_kwargs(self) -> dict:
+        """The keyword arguments of `kisa_lerobot.sim.playtable.evaluation.make_chain_env`."""
+        self._check()
+        return {
+            "env_kwargs": self.gym_kwargs,
+            "chain_length": self.chain_length,
+            "subtask_steps": self.subtask_steps,
+            "instruction_mode": self.instruction_mode,
+            "phrasing": self.phrasing,
+            "task_set": self.task_set,
+        }
 
-        from kisa_lerobot.sim.playtable.chain_protocol import ChainResults
+    def sim_settings(self) -> dict:
+        """LeRobot 0.7: the chain env through `lerobot.sim`'s gymnasium integration, 7-d relative actions."""
+        from kisa_lerobot.sim.playtable.embodiments import get_embodiment
+
+        return {
+            "type": "gym",
+            "task": self.task,
+            "fps": self.fps,
+            "control_mode": "delta",
+            "semantics": "playtable-delta-v1",
+            "state_names": list(ROBOT_OBS_NAMES),
+            "action_names": list(ACTION_NAMES),
+            "robot_type": get_embodiment(self.embodiment).robot_type,
+            "kwargs": {"gym_id": GYM_ID, "gym_kwargs": self.chain_env_kwargs, "disable_env_checker": True},
+        }
+
+    def _check(self) -> None:
         from kisa_lerobot.sim.playtable.env import CONTROL_HZ
-        from kisa_lerobot.sim.playtable.evaluation import make_chain_env
         from kisa_lerobot.sim.playtable.tasks import task_set
 
         if self.fps != CONTROL_HZ:
@@ -108,20 +147,38 @@ class PlaytableEnvConfig(EnvConfig):
         if self.task != "Playtable-v0":
             raise ValueError(f"env.task must be 'Playtable-v0' (the only Playtable env), got {self.task!r}.")
         task_set(self.task_set)  # an unknown name fails here, naming the known sets
-        fn = freeze_after_episode_end(
-            functools.partial(
-                make_chain_env,
-                self.gym_kwargs,
-                self.chain_length,
-                self.subtask_steps,
-                self.instruction_mode,
-                self.phrasing,
-                self.task_set,
-            )
-        )
-        mode = gym.vector.AutoresetMode.SAME_STEP
-        if use_async_envs and n_envs > 1:
-            vec = gym.vector.AsyncVectorEnv([fn] * n_envs, autoreset_mode=mode, context="forkserver")
-        else:
-            vec = gym.vector.SyncVectorEnv([fn] * n_envs, autoreset_mode=mode)
-        return {self.type: {0: ChainResults(vec, self.chain_length, self.instruction_mode)}}
+
+
+def make_lerobot_chain_env(**chain_env_kwargs):
+    """`GYM_ID`'s entry point: the chain env, refused where LeRobot would not see its instructions."""
+    from kisa_lerobot.sim.playtable.evaluation import make_chain_env
+
+    if chain_env_kwargs.get("instruction_mode") == "subtask":
+        require_live_instruction("--env.instruction_mode=subtask")
+    return make_chain_env(**chain_env_kwargs)
+
+
+def _create_envs(
+    self: PlaytableEnvConfig, n_envs: int, use_async_envs: bool = False
+) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+    """LeRobot 0.6's env factory: a vector env of chain envs that freeze once their chain ends."""
+    from lerobot.envs.utils import freeze_after_episode_end
+
+    from kisa_lerobot.sim.playtable.chain_protocol import ChainResults
+    from kisa_lerobot.sim.playtable.evaluation import make_chain_env
+
+    fn = freeze_after_episode_end(functools.partial(make_chain_env, **self.chain_env_kwargs))
+    mode = gym.vector.AutoresetMode.SAME_STEP
+    if use_async_envs and n_envs > 1:
+        vec = gym.vector.AsyncVectorEnv([fn] * n_envs, autoreset_mode=mode, context="forkserver")
+    else:
+        vec = gym.vector.SyncVectorEnv([fn] * n_envs, autoreset_mode=mode)
+    return {self.type: {0: ChainResults(vec, self.chain_length, self.instruction_mode)}}
+
+
+if not ENVS_FROM_SIM_SETTINGS:
+    PlaytableEnvConfig.create_envs = _create_envs
+
+if GYM_ID not in gym.registry:
+    # order_enforce=False: gym.make returns the chain env itself, whose `task_description` LeRobot reads
+    gym.register(id=GYM_ID, entry_point=make_lerobot_chain_env, order_enforce=False)
