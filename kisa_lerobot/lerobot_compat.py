@@ -8,6 +8,8 @@ matters is named here once and the rest of the code reads the name, never the ve
 - Envs: 0.6's `make_env` calls `EnvConfig.create_envs`; 0.7 builds every env from
   `EnvConfig.sim_settings()` through `lerobot.sim` (and refuses a config that overrides
   `create_envs`). `ENVS_FROM_SIM_SETTINGS` says which one the installed release takes.
+- Scores: 0.7 stores per-frame values beside a dataset (`lerobot.datasets.scores`,
+  `scores/<name>.parquet`); `SCORES_AVAILABLE` says whether annotated copies carry one.
 - 0.7's `LocalVectorEnv` copies an env's `task_description` out of a worker process only at reset,
   so an instruction that changes inside an episode (CALVIN's subtask mode) needs envs in the main
   process there: `require_live_instruction` refuses the worker case with the fix.
@@ -36,6 +38,12 @@ TRACKING_OFF = ("--trackio.enable=false",) if LEROBOT_07 else ("--wandb.enable=f
 
 # True: make_env builds envs from EnvConfig.sim_settings() (0.7); False: from EnvConfig.create_envs (0.6).
 ENVS_FROM_SIM_SETTINGS = LEROBOT_07
+
+# True: lerobot.datasets.scores and lerobot.rewards.scoring exist (0.7).
+SCORES_AVAILABLE = LEROBOT_07
+
+# True: lerobot-rollout drives a sim env as a robot (--robot.type=sim --robot.env.type=...) (0.7).
+ROLLOUT_DRIVES_SIM_ENVS = LEROBOT_07
 
 # The function LeRobot 0.7 runs in each env worker process (lerobot.sim.local_vector_env).
 _LEROBOT_ENV_WORKER = ("lerobot.sim.local_vector_env", "_env_worker")

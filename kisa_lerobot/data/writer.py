@@ -5,6 +5,8 @@ The output is a *new* dataset: the source plus
 - per-frame columns ``keyframe`` (bool), ``skill_index`` (int64, -1 = unknown) and
   ``skill_confidence`` (float32), their stats added to ``meta/stats.json``;
 - ``meta/skills.json``: the skill library and the provenance of the annotation;
+- ``scores/kisa.parquet`` (LeRobot >= 0.7): the same columns as a LeRobot score, for
+  ``lerobot-train --sample_weighting.*`` (``kisa_lerobot.data.scores``);
 - LeRobot-native ``language_persistent`` rows of style ``"subtask"``, one per segment, so LeRobot's
   own ``language_render.active_at(t, persistent=rows, style="subtask")`` gives the current subtask.
   ``content`` is the skill's text (``SkillLibrary.texts``), ``timestamp`` is the stored (float32)
@@ -49,6 +51,7 @@ from kisa_lerobot.data.columns import (
     SKILLS_META_FILE,
     UNKNOWN_SKILL,
 )
+from kisa_lerobot.data.scores import write_annotation_score
 from kisa_lerobot.data.skill_library import SkillLibrary
 
 SUBTASK_STYLE = "subtask"
@@ -373,6 +376,7 @@ def write_annotated_dataset(
                 base = modify_features(source, remove_features=remove, output_dir=tmp_parent / "stripped")
             new = modify_features(base, add_features=features, output_dir=staged, repo_id=repo_id)
         _write_annotation_stats(new, columns)
+        write_annotation_score(new, columns, library, skills_doc["provenance"])
         (staged / SKILLS_META_FILE).write_text(json.dumps(skills_doc, indent=2) + "\n", encoding="utf-8")
         for name, text in (extra_meta_files or {}).items():
             (staged / "meta" / name).write_text(text, encoding="utf-8")

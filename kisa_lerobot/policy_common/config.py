@@ -70,6 +70,22 @@ class HistoryWindowConfig:
     text_encoder: str = "minilm"
     """Frozen instruction encoder (MiniLM, 384-d, bundled offline)."""
 
+    chunk_size: int = 1
+    """Actions predicted at every state: its own and the next ``chunk_size - 1`` (ACT's action chunks);
+    training supervises every one of them. 1 = one action per state (the paper)."""
+    n_action_steps: int = 1
+    """Actions of a chunk executed before the policy predicts again (<= chunk_size)."""
+    temporal_ensemble_coeff: float | None = None
+    """Execute the exponentially weighted average of every chunk predicted for this step (ACT's temporal
+    ensembling, LeRobot's ``ACTTemporalEnsembler``: weight exp(-coeff * i), i = 0 the oldest); needs
+    ``n_action_steps=1``. None: execute the chunks as they come."""
+    binary_gripper: bool = False
+    """Predict the last action dimension (the gripper) as open / closed: a logit trained by binary
+    cross-entropy, executed as the data's open or closed value; False: regressed like the others."""
+    state_noise_std: float = 0.0
+    """Gaussian noise added to the (normalised) state inputs in training only: robustness to the
+    states a closed loop drifts into."""
+
     optimizer_lr: float = 1e-4
     """Adam lr of the policy (LISA: of its low level; the skill predictor has its own)."""
     optimizer_weight_decay: float = 0.0
@@ -95,6 +111,18 @@ class HistoryWindowConfig:
     def check_sizes(self) -> None:
         if self.context_length < 1:
             raise ValueError(f"context_length must be >= 1, got {self.context_length}")
+        if self.chunk_size < 1 or not 1 <= self.n_action_steps <= self.chunk_size:
+            raise ValueError(
+                f"--policy.chunk_size must be >= 1 and --policy.n_action_steps in [1, chunk_size], got "
+                f"{self.chunk_size} and {self.n_action_steps}."
+            )
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError(
+                "--policy.temporal_ensemble_coeff averages a new chunk every step: set --policy.n_action_steps=1 "
+                f"(got {self.n_action_steps}), or drop the ensembling."
+            )
+        if self.state_noise_std < 0:
+            raise ValueError(f"--policy.state_noise_std must be >= 0, got {self.state_noise_std}.")
         if self.d_model % self.n_heads:
             raise ValueError(f"d_model={self.d_model} must be divisible by n_heads={self.n_heads}")
         if self.window_loading not in WINDOW_LOADINGS:
@@ -119,12 +147,18 @@ class HistoryWindowConfig:
         return list(range(1 - self.context_length, 1))
 
     @property
+    def action_window_offsets(self) -> list[int]:
+        """Frame offsets of the actions a training sample needs: the window's (one per state, the past
+        ones are the history tokens) and the ``chunk_size - 1`` after the current frame (its chunk)."""
+        return list(range(self.window_offsets[0], self.chunk_size))
+
+    @property
     def observation_delta_indices(self) -> list[int] | None:
         return self.window_offsets if self.window_loading == "delta_timestamps" else None
 
     @property
     def action_delta_indices(self) -> list[int] | None:
-        return self.window_offsets if self.window_loading == "delta_timestamps" else None
+        return self.action_window_offsets if self.window_loading == "delta_timestamps" else None
 
     @property
     def reward_delta_indices(self) -> None:

@@ -1,8 +1,8 @@
 """The (state, action) history window of LCBC and LISA, in training and at rollout, read one way.
 
-Training samples a window of the last ``T`` frames through LeRobot's ``delta_timestamps``
-(frames before the episode start are padded and masked): ``training_window`` turns a batch into
-that window and ``window_bc_loss`` is the behaviour-cloning loss over its valid positions. At
+Training samples a window of the last ``T`` frames (and, with action chunks, the actions of the
+``k - 1`` frames after it; frames outside the episode are padded and masked): ``training_window``
+turns a batch into that window and each state's target chunk. At
 rollout the policy sees one frame per call, so ``RolloutHistory`` keeps, per environment row, the
 last ``T`` (normalised) states, the actions the policy emitted, optional per-step extras (LISA's
 skill), and a step counter, so ``select_action`` feeds the model what training fed it. A row
@@ -15,7 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 from lerobot.utils.constants import ACTION
 
 from kisa_lerobot.policy_common.features import gather_states, tasks_of
@@ -23,37 +22,74 @@ from kisa_lerobot.policy_common.features import gather_states, tasks_of
 
 @dataclass
 class TrainingWindow:
-    """A batch as windows: states [B, T, S], actions [B, T, A], ``valid`` [B, T] (the state is a real
-    frame), ``action_valid`` [B, T] (its action too), one instruction per sample."""
+    """A batch as windows: states [B, T, S], actions [B, T, A] (the one taken at each state: the history
+    tokens), ``valid`` [B, T] (the state is a real frame), ``action_valid`` [B, T] (its action too), the
+    chunk each state is trained to predict, ``targets`` [B, T, k, A] (its action and the next k - 1),
+    with ``target_valid`` [B, T, k] (inside the episode), and one instruction per sample."""
 
     states: torch.Tensor
     actions: torch.Tensor
     valid: torch.Tensor
     action_valid: torch.Tensor
+    targets: torch.Tensor
+    target_valid: torch.Tensor
     tasks: list[str]
+
+    def last(self, t: int) -> TrainingWindow:
+        """The window's last ``t`` positions (LISA's low level reads fewer frames than its high level)."""
+        return TrainingWindow(
+            self.states[:, -t:],
+            self.actions[:, -t:],
+            self.valid[:, -t:],
+            self.action_valid[:, -t:],
+            self.targets[:, -t:],
+            self.target_valid[:, -t:],
+            self.tasks,
+        )
 
 
 def training_window(batch: dict, config) -> TrainingWindow:
-    """The window of a training batch; a batch of single frames becomes windows of one."""
+    """The window of a training batch; a batch of single frames becomes windows of one. The batch's
+    actions cover the window's frames and the ``chunk_size - 1`` after it (``action_window_offsets``)."""
     states, valid = gather_states(batch, config)
     if states.ndim == 2:
         states, valid = (
             states[:, None],
             torch.ones(states.shape[0], 1, dtype=torch.bool, device=states.device),
         )
+    b, t = states.shape[:2]
+    k = getattr(config, "chunk_size", 1)
     actions = batch[ACTION].float()
     if actions.ndim == 2:
         actions = actions[:, None]
-    action_valid = valid & ~batch[ACTION + "_is_pad"].bool() if ACTION + "_is_pad" in batch else valid
-    return TrainingWindow(states, actions, valid, action_valid, tasks_of(batch, states.shape[0]))
+    pad = batch.get(ACTION + "_is_pad")
+    real = (
+        torch.ones(actions.shape[:2], dtype=torch.bool, device=actions.device) if pad is None else ~pad.bool()
+    )
+    if actions.shape[1] != t + k - 1:
+        raise ValueError(
+            f"The batch has {actions.shape[1]} actions per sample for a window of {t} states and chunks of {k}: "
+            f"it needs {t + k - 1} (the policy's action_window_offsets)."
+        )
+    targets = actions.unfold(1, k, 1).transpose(-1, -2)  # [B, T, k, A]: position i reads actions i..i+k-1
+    target_valid = valid[..., None] & real.unfold(1, k, 1)
+    return TrainingWindow(
+        states,
+        actions[:, :t],
+        valid,
+        valid & real[:, :t],
+        targets,
+        target_valid,
+        tasks_of(batch, b),
+    )
 
 
-def window_bc_loss(pred: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Per-sample MSE [B] of the predicted actions [B, T, A], averaged over the window positions in
-    ``mask`` [B, T]."""
-    err = F.mse_loss(pred, actions, reduction="none").mean(-1)  # [B, T]
-    w = mask.float()
-    return (err * w).sum(1) / w.sum(1).clamp(min=1.0)
+def add_state_noise(window: TrainingWindow, std: float) -> TrainingWindow:
+    """The window with N(0, std) noise on its (normalised) states: training's robustness lever."""
+    if std <= 0:
+        return window
+    window.states = window.states + std * torch.randn_like(window.states)
+    return window
 
 
 def current_state(batch: dict, config) -> tuple[torch.Tensor, list[str]]:
@@ -139,13 +175,13 @@ class RolloutHistory:
         self.extras[name][:, -1] = value
 
     def record_action(self, action: torch.Tensor) -> None:
-        """Store the action [B, A] chosen for the current state and advance the step counters."""
+        """Store the action [B, A] executed at the current state and advance the step counters."""
         self.actions[:, -1] = action
         self.steps += 1
 
-    def act(self, model, prefix: torch.Tensor, state_condition: torch.Tensor | None = None) -> torch.Tensor:
-        """Run the decision transformer over the window, record and return the current action [B, 1, A]."""
+    def predict(
+        self, model, prefix: torch.Tensor, state_condition: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The decision transformer's output at the current state, [B, k, out] (k = its chunk)."""
         pred = model(self.states, self.actions, prefix, self.valid, state_condition=state_condition)
-        action = pred[:, -1]
-        self.record_action(action)
-        return action[:, None]
+        return pred[:, -1]

@@ -33,9 +33,13 @@ def history_window_step(config, dataset_meta: Any | None) -> HistoryWindowStep |
     if config.window_loading != "memory":
         return None
     keys = [*state_keys(config), ACTION]
+    # the actions reach past the current frame only with chunks (older checkpoints: no action_offsets)
+    action_offsets = config.action_window_offsets if config.chunk_size > 1 else None
     if dataset_meta is None:
-        return HistoryWindowStep(dataset_root=None, keys=keys, offsets=config.window_offsets)
-    return HistoryWindowStep.from_dataset(dataset_meta, keys, config.window_offsets)
+        return HistoryWindowStep(
+            dataset_root=None, keys=keys, offsets=config.window_offsets, action_offsets=action_offsets
+        )
+    return HistoryWindowStep.from_dataset(dataset_meta, keys, config.window_offsets, action_offsets)
 
 
 def make_state_policy_processors(

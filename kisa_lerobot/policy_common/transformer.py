@@ -1,7 +1,8 @@
 """The decision-transformer backbone shared by LCBC and LISA's low level.
 
 Tokens: ``P`` conditioning prefix tokens (instruction or skill), then the interleaved window
-``s_1, a_1, s_2, a_2, ..., s_T`` (the last action is what we predict, so it is not a token).
+``s_1, a_1, s_2, a_2, ..., s_T`` (the last action is what we predict, so it is not a token); each
+state token's output is the chunk of its action and the next ``chunk_size - 1``.
 With ``action_tokens=False`` the window is ``s_1, ..., s_T`` only: with few demonstrations a model
 that sees its past actions learns to copy them (actions are smooth, so ``a_{t-1}`` predicts ``a_t``
 well on the data), which fits the training set but compounds its own errors in closed loop
@@ -36,7 +37,8 @@ def causal_encoder(d_model: int, n_heads: int, n_layers: int, dropout: float) ->
 
 
 class DecisionTransformer(nn.Module):
-    """Causal transformer over (state, action) tokens that predicts the action at each state token."""
+    """Causal transformer over (state, action) tokens that predicts, at each state token, the chunk of
+    its action and the next ``chunk_size - 1``."""
 
     def __init__(
         self,
@@ -48,10 +50,12 @@ class DecisionTransformer(nn.Module):
         n_layers: int = 2,
         dropout: float = 0.1,
         action_tokens: bool = True,
+        chunk_size: int = 1,
     ):
         super().__init__()
         self.context_length = context_length
         self.action_tokens = action_tokens
+        self.chunk_size = chunk_size
         self.embed_state = nn.Linear(state_dim, d_model)
         self.embed_action = nn.Linear(action_dim, d_model) if action_tokens else None
         self.embed_position = nn.Embedding(context_length, d_model)
@@ -60,7 +64,7 @@ class DecisionTransformer(nn.Module):
         self.dropout = nn.Dropout(dropout)
         self.encoder = causal_encoder(d_model, n_heads, n_layers, dropout)
         self.output_norm = nn.LayerNorm(d_model)
-        self.head = nn.Linear(d_model, action_dim)
+        self.head = nn.Linear(d_model, chunk_size * action_dim)
 
     @classmethod
     def for_policy(cls, config, n_layers: int) -> DecisionTransformer:
@@ -74,6 +78,7 @@ class DecisionTransformer(nn.Module):
             n_layers=n_layers,
             dropout=config.dropout,
             action_tokens=config.action_history,
+            chunk_size=config.chunk_size,
         )
 
     def forward(
@@ -85,7 +90,8 @@ class DecisionTransformer(nn.Module):
         state_condition: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """states [B,T,S], actions [B,T,A] (the last one is ignored), prefix [B,P,d], valid [B,T] bool,
-        state_condition [B,T,d] added to the state tokens (LISA's per-step skill). Returns [B,T,A]."""
+        state_condition [B,T,d] added to the state tokens (LISA's per-step skill). Returns the chunk
+        predicted at every state, [B,T,k,A]."""
         b, t, _ = states.shape
         if t > self.context_length:
             raise ValueError(f"window of {t} steps exceeds context_length={self.context_length}")
@@ -109,7 +115,8 @@ class DecisionTransformer(nn.Module):
         hidden = self.encoder(tokens, mask=causal, src_key_padding_mask=key_pad)
         # the state tokens: positions p, p+2, ... when interleaved with actions, p, p+1, ... otherwise
         state_hidden = hidden[:, p :: 2 if self.action_tokens else 1]
-        return self.head(self.output_norm(state_hidden))
+        out = self.head(self.output_norm(state_hidden))
+        return rearrange(out, "b t (k a) -> b t k a", k=self.chunk_size)
 
 
 def encode_after_prefix(

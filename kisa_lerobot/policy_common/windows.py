@@ -143,21 +143,44 @@ def gather_windows(
 @dataclass
 class HistoryWindowStep(ProcessorStep):
     """Replaces each batch's current-frame ``keys`` ([B, D]) by their windows ([B, T, D]) and adds
-    ``<key>_is_pad`` [B, T], gathered from the dataset at ``dataset_root`` by the batch's ``index``."""
+    ``<key>_is_pad`` [B, T], gathered from the dataset at ``dataset_root`` by the batch's ``index``.
+    The action's window has its own ``action_offsets`` when given (an action chunk reaches past the
+    current frame), else the ``offsets`` of the others."""
 
     dataset_root: str | None = None
     keys: list[str] = field(default_factory=list)
     offsets: list[int] = field(default_factory=lambda: [0])
     fingerprint: str | None = None
+    action_offsets: list[int] | None = None
 
     def __post_init__(self) -> None:
         self._table: WindowTable | None = None
 
     @classmethod
-    def from_dataset(cls, dataset_meta, keys: list[str], offsets: list[int]) -> HistoryWindowStep:
-        step = cls(dataset_root=str(dataset_meta.root), keys=list(keys), offsets=list(offsets))
+    def from_dataset(
+        cls, dataset_meta, keys: list[str], offsets: list[int], action_offsets: list[int] | None = None
+    ) -> HistoryWindowStep:
+        step = cls(
+            dataset_root=str(dataset_meta.root),
+            keys=list(keys),
+            offsets=list(offsets),
+            action_offsets=None if action_offsets is None else list(action_offsets),
+        )
         step.table  # load now: a bad dataset fails before training starts  # noqa: B018
         return step
+
+    def _windows(self, index: torch.Tensor) -> dict[str, tuple[torch.Tensor, torch.Tensor, list[int]]]:
+        """{key: (window [B, T, ...], padding [B, T], its offsets)}."""
+        apart = [ACTION] if self.action_offsets is not None and ACTION in self.keys else []
+        groups = [(self.offsets, [k for k in self.keys if k not in apart])]
+        if apart:
+            groups.append((self.action_offsets, apart))
+        table, out = self.table, {}
+        for offsets, keys in groups:
+            part = WindowTable({k: table.columns[k] for k in keys}, table.episode_from, table.episode_to)
+            windows, pad = gather_windows(part, index, offsets)
+            out.update({k: (w, pad, offsets) for k, w in windows.items()})
+        return out
 
     @property
     def table(self) -> WindowTable:
@@ -184,12 +207,11 @@ class HistoryWindowStep(ProcessorStep):
         if "index" not in comp or not self.keys:
             return transition  # rollout: no dataset frame to look up
         index = torch.as_tensor(comp["index"]).long().reshape(-1)
-        windows, pad = gather_windows(self.table, index, self.offsets)
         obs = dict(transition.get(TransitionKey.OBSERVATION) or {})
         new_comp = dict(comp)
-        current = self.offsets.index(0) if 0 in self.offsets else None
         new = dict(transition)
-        for key, window in windows.items():
+        for key, (window, pad, offsets) in self._windows(index).items():
+            current = offsets.index(0) if 0 in offsets else None
             given = transition.get(TransitionKey.ACTION) if key == ACTION else obs.get(key)
             if current is not None and given is not None and given.shape == window[:, current].shape:
                 if not torch.equal(given.detach().cpu().to(window.dtype), window[:, current]):
@@ -213,6 +235,7 @@ class HistoryWindowStep(ProcessorStep):
             "keys": list(self.keys),
             "offsets": list(self.offsets),
             "fingerprint": self.fingerprint,
+            "action_offsets": None if self.action_offsets is None else list(self.action_offsets),
         }
 
     def transform_features(self, features):

@@ -70,18 +70,26 @@ def _preprocessor_and_dataset(kind: str, root, loading: str, **kw):
     return pre, ds
 
 
-def test_memory_batches_equal_delta_timestamps_batches_after_the_preprocessor(annotated_dataset_root):
-    kw = {"skill_source": "annotations"}
+@pytest.mark.parametrize("chunk_size", [1, 3])
+def test_memory_batches_equal_delta_timestamps_batches_after_the_preprocessor(
+    annotated_dataset_root, chunk_size
+):
+    """Action chunks reach past the current frame: their windows (and the padding at the episode's
+    end) are LeRobot's too."""
+    kw = {"skill_source": "annotations", "chunk_size": chunk_size}
     fast_pre, fast_ds = _preprocessor_and_dataset("lisa", annotated_dataset_root, "memory", **kw)
     slow_pre, slow_ds = _preprocessor_and_dataset("lisa", annotated_dataset_root, "delta_timestamps", **kw)
     assert fast_ds[0]["observation.state"].ndim == 1  # the dataset yields the current frame only
     meta = fast_ds.meta
     starts = list(meta.episodes["dataset_from_index"])
-    idx = sorted({*starts, *(s + 1 for s in starts), *range(2, len(fast_ds), 7)})  # padded frames and others
+    ends = [int(e) - 1 for e in meta.episodes["dataset_to_index"]]
+    # padded frames at both edges and others
+    idx = sorted({*starts, *(s + 1 for s in starts), *ends, *range(2, len(fast_ds), 7)})
     fast = fast_pre(lerobot_collate_fn([fast_ds[i] for i in idx]))
     slow = slow_pre(lerobot_collate_fn([slow_ds[i] for i in idx]))
     for k in [*KEYS, *(f"{k}_is_pad" for k in KEYS)]:
         assert torch.equal(fast[k], slow[k]), k
+    assert fast["action"].shape[1] == fast["observation.state"].shape[1] + chunk_size - 1
     assert torch.equal(fast["skill_index"], slow["skill_index"])
 
 

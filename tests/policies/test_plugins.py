@@ -27,7 +27,8 @@ from lerobot.utils.collate import lerobot_collate_fn
 from lerobot.utils.import_utils import register_third_party_plugins
 
 from kisa_lerobot.data.columns import SKILL_INDEX
-from kisa_lerobot.lerobot_compat import TRACKING_OFF
+from kisa_lerobot.data.scores import PROGRESS_SIGNAL
+from kisa_lerobot.lerobot_compat import SCORES_AVAILABLE, TRACKING_OFF
 from kisa_lerobot.policy_common.annotations import AnnotationColumnsMissingError
 
 LEROBOT_TRAIN = Path(sys.executable).parent / "lerobot-train"
@@ -234,3 +235,34 @@ def test_lcbc_discovered_trains_saves_reloads_and_acts(annotated_dataset_root, t
         action = post2(reloaded.select_action(obs))
         assert action.shape == (2, 7) and torch.isfinite(action).all()
     assert int(reloaded.history.valid.sum()) == 2 * 3
+
+
+@pytest.mark.skipif(not SCORES_AVAILABLE, reason="LeRobot 0.6 has no scores / sample weighting")
+def test_lerobot_train_weights_samples_by_the_kisa_score(annotated_dataset_root, tmp_path):
+    """LeRobot's RA-BC sample weighting reads the annotated copy's ``scores/kisa.parquet``: a chunked
+    LISA trains a few steps with each sample weighted by its chunk's summed annotation confidence."""
+    out = tmp_path / "weighted"
+    run = _train(
+        [
+            "--policy.type=lisa",
+            "--policy.skill_source=annotations",
+            "--policy.chunk_size=4",
+            f"--dataset.repo_id={ANNOTATED_REPO}",
+            f"--dataset.root={annotated_dataset_root}",
+            "--sample_weighting.score_name=kisa",
+            f"--sample_weighting.signal_name={PROGRESS_SIGNAL}",
+            "--sample_weighting.kappa=4.0",  # about the chunk: each sample weighted by its confidence
+            "--steps=3",
+            "--batch_size=4",
+            "--policy.push_to_hub=false",
+            "--policy.device=cpu",
+            f"--output_dir={out}",
+            "--num_workers=0",
+            *TRACKING_OFF,
+            "--log_freq=1",
+        ],
+        cwd=tmp_path,
+    )
+    log = run.stdout + run.stderr
+    assert "step:3" in log and "sample_weight_mean_weight" in log
+    assert (out / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()

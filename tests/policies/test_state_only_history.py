@@ -23,7 +23,7 @@ def test_state_only_window_ignores_actions_and_the_future():
     model.eval()
     states, actions, prefix, valid = _inputs()
     out = model(states, actions, prefix, valid)
-    assert out.shape == (3, 6, 4) and model.embed_action is None
+    assert out.shape == (3, 6, 1, 4) and model.embed_action is None  # one action per state (chunks of 1)
     # other actions: identical predictions (no action tokens at all)
     assert torch.equal(out, model(states, torch.randn_like(actions), prefix, valid))
     # a later state changes no earlier prediction, but does change its own

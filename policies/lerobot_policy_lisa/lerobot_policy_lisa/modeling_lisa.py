@@ -31,6 +31,7 @@ from torch import nn
 from vector_quantize_pytorch import VectorQuantize
 
 from kisa_lerobot.data.columns import SKILL_INDEX, UNKNOWN_SKILL
+from kisa_lerobot.policy_common.actions import ActionHead, ChunkExecutor
 from kisa_lerobot.policy_common.annotations import (
     FINGERPRINT_KEY,
     load_skill_table,
@@ -39,7 +40,12 @@ from kisa_lerobot.policy_common.annotations import (
     table_fingerprint,
 )
 from kisa_lerobot.policy_common.features import action_dim, state_dim
-from kisa_lerobot.policy_common.history import RolloutHistory, current_state, training_window, window_bc_loss
+from kisa_lerobot.policy_common.history import (
+    RolloutHistory,
+    add_state_noise,
+    current_state,
+    training_window,
+)
 from kisa_lerobot.policy_common.text import TEXT_DIM, get_instruction_embedder
 from kisa_lerobot.policy_common.transformer import DecisionTransformer, causal_encoder, encode_after_prefix
 
@@ -155,7 +161,11 @@ class LISAPolicy(PreTrainedPolicy):
             if config.low_level_instruction
             else None
         )
+        self.action_head = ActionHead(config, dataset_stats)
         self.history = RolloutHistory(config.context_length)
+        self.executor = ChunkExecutor(
+            config.chunk_size, config.n_action_steps, config.temporal_ensemble_coeff
+        )
         self._current: torch.Tensor | None = None  # per env row: skill index [B] or code [B, code_dim]
 
     # ----------------------------------------------------------------- set-up
@@ -193,6 +203,7 @@ class LISAPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         self.history.reset()
+        self.executor.reset()
         self._current = None
 
     def reset_rows(self, rows) -> None:
@@ -270,12 +281,15 @@ class LISAPolicy(PreTrainedPolicy):
     def forward(self, batch: dict, reduction: str = "mean") -> tuple[torch.Tensor, dict]:
         cfg = self.config
         window = training_window(batch, cfg)  # the whole window: the skill context reaches back further
-        states_w, valid_w, actions_w = window.states, window.valid, window.actions
+        if self.training:
+            window = add_state_noise(window, cfg.state_noise_std)
+        states_w, valid_w = window.states, window.valid
         b, w = states_w.shape[:2]
         t = min(cfg.context_length, w)
         device = states_w.device
-        states, valid, actions = states_w[:, -t:], valid_w[:, -t:], actions_w[:, -t:]
-        act_valid = window.action_valid[:, -t:]
+        low = window.last(t)  # what the low level reads: its own context_length frames
+        states, valid, actions = low.states, low.valid, low.actions
+        act_valid = low.target_valid
         rows = torch.arange(b, device=device)
         positions = torch.arange(t, device=device)[None]
         text, text_mask = self._instruction(window.tasks, device)
@@ -322,7 +336,7 @@ class LISAPolicy(PreTrainedPolicy):
                 bc_mask = act_valid
             else:
                 cond = current[:, None].expand(b, t, -1)
-                bc_mask = act_valid & (positions >= j0[:, None])
+                bc_mask = act_valid & (positions >= j0[:, None])[..., None]
             prefix = current[:, None]
             hl_loss = commit.reshape(()).expand(b) if commit.numel() == 1 else commit.reshape(-1, b).mean(0)
             info["codes_used"] = float(torch.unique(codes[:b]).numel())
@@ -330,7 +344,7 @@ class LISAPolicy(PreTrainedPolicy):
 
         prefix = self._low_level_prefix(prefix, window.tasks)
         pred = self.policy(states, actions, prefix, valid, state_condition=cond)
-        bc = window_bc_loss(pred, actions, bc_mask)
+        bc = self.action_head.loss(pred, low.targets, bc_mask)
         per_sample = bc + hl_loss
         info["bc_loss"] = float(bc.mean().detach())
         info["vq_loss" if self.vq is not None else "skill_ce"] = float(hl_loss.mean().detach())
@@ -355,23 +369,28 @@ class LISAPolicy(PreTrainedPolicy):
         quantized, _, _ = self.vq(out[:, None])
         return quantized[:, 0]
 
-    @torch.no_grad()
-    def predict_action_chunk(self, batch: dict, **kwargs) -> torch.Tensor:
-        """The action for the current frame, [B, 1, A]; a new skill is chosen every H steps per row."""
+    def _chunk(self, batch: dict) -> torch.Tensor:
+        """The chunk [B, k, A] predicted at the current frame; a new skill is chosen every H steps per
+        row. Rows whose history restarted or whose skill changed restart their executor too (what was
+        queued or ensembled belongs to the old skill)."""
         state, tasks = current_state(batch, self.config)
         b = state.shape[0]
         h = self.history
         restarted = h.push(state, tasks, self.action_dim)
         due = restarted | (torch.remainder(h.steps, self.config.horizon) == 0)
-        if self._current is None or self._current.shape[0] != b:
+        fresh = self._current is None or self._current.shape[0] != b
+        if fresh:
             due = torch.ones(b, dtype=torch.bool, device=state.device)
         if due.any():
             chosen = self.choose_skills(tasks, h.states, h.valid)
-            self._current = (
-                chosen
-                if self._current is None or self._current.shape[0] != b
-                else torch.where(due.reshape(-1, *([1] * (chosen.ndim - 1))), chosen, self._current)
-            )
+            if fresh:
+                self._current = chosen
+            else:
+                shape = (-1, *([1] * (chosen.ndim - 1)))
+                differs = (chosen != self._current).reshape(b, -1).any(-1)
+                restarted = restarted | (due & differs)
+                self._current = torch.where(due.reshape(shape), chosen, self._current)
+        self.executor.restart(restarted)
         if self.vq is None:
             h.set_extra("skill", self._current)
             cond = self._embed_skills(h.extras["skill"])
@@ -384,11 +403,23 @@ class LISAPolicy(PreTrainedPolicy):
             else:
                 cond = code_vec[:, None].expand(b, self.config.context_length, -1)
             prefix = code_vec[:, None]
-        return h.act(self.policy, self._low_level_prefix(prefix, tasks), state_condition=cond)
+        pred = h.predict(self.policy, self._low_level_prefix(prefix, tasks), state_condition=cond)
+        return self.action_head.decode(pred)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict, **kwargs) -> torch.Tensor:
+        """The chunk of ``chunk_size`` actions predicted for the current frame, [B, k, A], its first
+        action recorded as the one taken (what ``select_action`` does without a queue or ensembling)."""
+        chunk = self._chunk(batch)
+        self.history.record_action(chunk[:, 0])
+        return chunk
 
     @torch.no_grad()
     def select_action(self, batch: dict, **kwargs) -> torch.Tensor:
-        return self.predict_action_chunk(batch)[:, 0]
+        """The action to execute now, [B, A]: from this step's chunk by the executor."""
+        action = self.executor.step(self._chunk(batch))
+        self.history.record_action(action)
+        return action
 
     # ------------------------------------------------------- text (rollout --interactive)
     def supports_text_generation(self) -> bool:
