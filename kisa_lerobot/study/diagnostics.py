@@ -1,0 +1,170 @@
+"""Where a trained policy loses its chains, one level at a time (issue 31's diagnostics).
+
+- ``oracle_skill_success``: LISA's low level alone. Every task from many start states (one-task
+  episodes under CALVIN's step budget), the high level bypassed: each decision is the oracle's skill
+  of the task being done, so the instruction is never read. Per task and per CALVIN category.
+- ``high_level_accuracy``: LISA's skill predictor alone, on the policy demos' own states (teacher
+  forced, no closed loop): its choice at every decision frame (every H frames from the chain's start
+  in chain mode, from each subtask's start in subtask mode, as at rollout) against the oracle's skill,
+  instructed with the demos' own phrasings ("train") and with the held-out evaluation ones ("eval").
+- ``conditional_success``: from a chain evaluation, success at subtask k given success at k - 1.
+
+Figures are written by ``recipes/diagnose_policies.py``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from kisa_lerobot.sim.playtable.tasks import TASKS
+
+
+def conditional_success(result_doc: dict) -> list[float]:
+    """P(subtask k done | subtask k - 1 done) for k = 1..chain length, from an EvalResult document
+    (NaN where no chain got that far)."""
+    done = np.array([c["subtasks_done"] for c in result_doc["chains"]])
+    length = len(result_doc["success_at"])
+    out = []
+    for k in range(1, length + 1):
+        reached = done >= k - 1
+        out.append(float(np.mean(done[reached] >= k)) if reached.any() else float("nan"))
+    return out
+
+
+def oracle_skills(policy, instructions: Sequence[str]) -> torch.Tensor:
+    """The skill index (in the checkpoint's library) of each instruction's task: the oracle's choice
+    for a one-task episode, whose instruction names its task in any of its phrasings."""
+    names = list(policy.config.skill_names or [])
+    lookup = {}
+    for task in TASKS.values():
+        if task.skill in names:
+            for phrase in (*task.instructions, *task.eval_instructions):
+                lookup[phrase] = names.index(task.skill)
+    missing = sorted({t for t in instructions if t not in lookup})
+    if missing:
+        raise ValueError(
+            f"No library skill for the instruction(s) {missing[:3]}: a one-task episode's instruction."
+        )
+    return torch.tensor([lookup[t] for t in instructions], dtype=torch.long)
+
+
+def one_task_episodes(task: str, n: int, seed: int) -> list:
+    """``n`` one-task chains ``(start state, [task])``, start states drawn uniformly among CALVIN's 192
+    where the task is possible."""
+    from kisa_lerobot.sim.playtable.chains import is_possible
+    from kisa_lerobot.sim.playtable.initial_states import INITIAL_STATES
+
+    states = [s for s in INITIAL_STATES if is_possible(s, task)]
+    rng = np.random.default_rng(seed)
+    return [(states[int(i)], [task]) for i in rng.integers(len(states), size=n)]
+
+
+def oracle_skill_success(
+    checkpoint: str | Path,
+    tasks: Sequence[str],
+    episodes_per_task: int = 20,
+    seed: int = 0,
+    num_envs: int = 2,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """{task: {"attempts", "successes", "rate", "category"}} for a LISA checkpoint trained on
+    annotations, each task run ``episodes_per_task`` times from start states where it is possible."""
+    from kisa_lerobot.sim.playtable.evaluation import evaluate
+    from kisa_lerobot.study.rollout import CheckpointChainPolicy, make_rollout_env
+
+    adapter = CheckpointChainPolicy(checkpoint)
+    policy = adapter.policy
+    if getattr(policy.config, "skill_source", None) != "annotations":
+        raise ValueError(
+            f"{checkpoint} is not a LISA trained on annotations: only its skills name tasks the oracle knows."
+        )
+    policy.choose_skills = lambda instructions, states, valid: oracle_skills(policy, instructions).to(
+        states.device
+    )
+    vec = make_rollout_env(num_envs, 1, "subtask")
+    out = {}
+    try:
+        for i, task in enumerate(tasks):
+            chains = one_task_episodes(task, episodes_per_task, seed + 7919 * i)
+            res = evaluate(adapter, vec, chains, seed=seed + 100_000 * i, progress=progress)
+            n, k = res.task_attempts[task], res.task_successes[task]
+            out[task] = {
+                "attempts": n,
+                "successes": k,
+                "rate": k / n if n else 0.0,
+                "category": TASKS[task].category,
+            }
+    finally:
+        vec.close()
+    return out
+
+
+def _decision_frames(length: int, starts: Sequence[int], horizon: int) -> list[tuple[int, int]]:
+    """(frame, start of its history) of every decision: every ``horizon`` frames from each start."""
+    bounds = [*starts, length]
+    return [(f, s) for s, e in zip(bounds[:-1], bounds[1:], strict=True) for f in range(s, e, horizon)]
+
+
+def high_level_accuracy(
+    checkpoint: str | Path, dataset_root: str | Path, episodes_file: str | Path, max_episodes: int = 200
+) -> dict[str, float]:
+    """LISA's skill accuracy at the decision frames of the demos, {"<mode>/<phrasing>": accuracy}
+    for mode in (chain, subtask) and phrasing in (train, eval). ``dataset_root``: the demos'
+    ground-truth policy data (states and skill columns); ``episodes_file``: the demos'
+    ``meta/playtable_episodes.json`` (each episode's tasks and its own phrasings)."""
+    from kisa_lerobot.data import open_dataset, read_annotations
+    from kisa_lerobot.sim.playtable.chains import join_instructions
+    from kisa_lerobot.study.rollout import load_pretrained
+
+    policy, pre, _ = load_pretrained(checkpoint)
+    cfg = policy.config
+    ds = open_dataset(root=dataset_root)
+    truth = read_annotations(ds)
+    episodes = json.loads(Path(episodes_file).read_text(encoding="utf-8"))[:max_episodes]
+    import pyarrow.parquet as pq
+
+    keys = [k for k in ("observation.state", "observation.environment_state") if k in cfg.input_features]
+    tables = [
+        pq.read_table(p, columns=["episode_index", *keys])
+        for p in sorted((Path(dataset_root) / "data").rglob("*.parquet"))
+    ]
+    hits = {f"{m}/{p}": [] for m in ("chain", "subtask") for p in ("train", "eval")}
+    t = cfg.context_length
+    for ep in episodes:
+        e = int(ep["episode_index"])
+        rows = [tb.filter(np.asarray(tb.column("episode_index").to_numpy() == e)) for tb in tables]
+        raw = {
+            k: np.concatenate([np.stack(r.column(k).to_pylist()) for r in rows if r.num_rows]) for k in keys
+        }
+        with torch.no_grad():
+            normed = pre(
+                {k: torch.from_numpy(v).float() for k, v in raw.items()} | {"task": ["x"] * len(raw[keys[0]])}
+            )
+        states = torch.cat([normed[k].float() for k in keys], dim=-1)
+        skills = truth[e].skill_index
+        starts = [0, *[k + 1 for k in ep["keyframes"][:-1]]]
+        phrasings = {
+            "train": list(ep["instructions"]),
+            "eval": [TASKS[n].phrase("eval") for n in ep["tasks"]],
+        }
+        for mode in ("chain", "subtask"):
+            frames = _decision_frames(len(skills), starts if mode == "subtask" else [0], cfg.horizon)
+            for phrasing, texts in phrasings.items():
+                tasks, windows, valid = [], [], []
+                for f, s in frames:
+                    k = sum(f >= x for x in starts) - 1  # the subtask this frame belongs to
+                    tasks.append(texts[k] if mode == "subtask" else join_instructions(texts))
+                    lo = max(s, f - t + 1)
+                    w = torch.zeros(t, states.shape[-1])
+                    w[t - (f - lo + 1) :] = states[lo : f + 1]
+                    windows.append(w)
+                    valid.append(torch.arange(t) >= t - (f - lo + 1))
+                chosen = policy.choose_skills(tasks, torch.stack(windows), torch.stack(valid))
+                target = torch.tensor([int(skills[f]) for f, _ in frames])
+                hits[f"{mode}/{phrasing}"] += (chosen.cpu() == target).tolist()
+    return {k: float(np.mean(v)) for k, v in hits.items()}

@@ -1,0 +1,159 @@
+"""What caps each level of a finished study's policies (issue 31): the low level with the oracle's
+skill, the high level alone, and chaining, per seed.
+
+    bash .ci/uv run python recipes/diagnose_policies.py --preset standard
+    bash .ci/uv run python recipes/diagnose_policies.py --preset quick --episodes_per_task=10
+
+Reads the study at ``--output_dir`` (every stage must be finished: ``train_lisa_kisa.py`` with the
+same flags) and writes ``<output_dir>/diagnostics/``: ``diagnostics.json``, ``results.md`` and
+``low_level.png`` (per-task success of the low level with the oracle's skill beside what the whole
+policy achieved on that task in the study's evaluation).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+from dataclasses import dataclass, field  # noqa: E402
+
+from kisa_lerobot.cli import command  # noqa: E402
+from kisa_lerobot.study.config import StudyConfig  # noqa: E402
+
+
+@dataclass
+class DiagnoseConfig(StudyConfig):
+    diagnose_methods: list[str] = field(default_factory=lambda: ["lisa_gt"])
+    """LISA methods trained on annotations whose levels are measured (chaining is measured for every
+    method the study evaluated)."""
+    episodes_per_task: int = 20
+    """One-task episodes per task for the low level with the oracle's skill."""
+    max_demo_episodes: int = 200
+    """Policy demos the high level is scored on."""
+
+
+def _plot(tasks, oracle, whole, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    x = np.arange(len(tasks))
+    fig, ax = plt.subplots(figsize=(max(6, 0.8 * len(tasks)), 3.6))
+    for i, (label, values) in enumerate(
+        (("low level, oracle skill", oracle), ("whole policy, in chains", whole))
+    ):
+        means = [np.nanmean(values[t]) if values[t] else np.nan for t in tasks]
+        stds = [np.nanstd(values[t]) if values[t] else 0 for t in tasks]
+        ax.bar(x + (i - 0.5) * 0.38, means, 0.38, yerr=stds, label=label, capsize=2)
+    ax.set_xticks(x, [t.replace("_", " ") for t in tasks], rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel("success rate")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8)
+    ax.set_title("Per-task success, mean ± std over seeds")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(cfg: DiagnoseConfig) -> dict:
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from kisa_lerobot.sim.playtable.tasks import TASKS, task_set
+    from kisa_lerobot.study.config import resolve
+    from kisa_lerobot.study.diagnostics import conditional_success, high_level_accuracy, oracle_skill_success
+
+    r = resolve(cfg)
+    root = Path(r.output_dir)
+    tasks = list(task_set(r.task_set))
+    out = root / "diagnostics"
+    out.mkdir(parents=True, exist_ok=True)
+    doc: dict = {"chaining": {}, "oracle_skill": {}, "high_level": {}, "tasks": tasks}
+    whole: dict[str, list[float]] = {t: [] for t in tasks}
+    for mode in r.instruction_modes:
+        for m in r.methods:
+            for seed in range(r.policy_seeds):
+                res = json.loads((root / "eval" / mode / m / f"seed{seed}" / "result.json").read_text())
+                doc["chaining"].setdefault(mode, {}).setdefault(m, []).append(conditional_success(res))
+                if m in cfg.diagnose_methods and mode == "subtask":
+                    for t in tasks:
+                        if res["task_attempts"].get(t):
+                            whole[t].append(res["task_successes"][t] / res["task_attempts"][t])
+    demos = root / "demos" / "policy" / "data" / "train"
+    gt = root / "policy_data" / "ground_truth" / "data"
+    oracle: dict[str, list[float]] = {t: [] for t in tasks}
+    for m in cfg.diagnose_methods:
+        for seed in range(r.policy_seeds):
+            ckpt = root / "policies" / m / f"seed{seed}" / "train"
+            per_task = oracle_skill_success(
+                ckpt / "checkpoints" / "last" / "pretrained_model",
+                tasks,
+                cfg.episodes_per_task,
+                seed=r.eval_seed + seed,
+                num_envs=r.eval_envs,
+                progress=r.progress,
+            )
+            doc["oracle_skill"].setdefault(m, []).append(per_task)
+            for t in tasks:
+                oracle[t].append(per_task[t]["rate"])
+            doc["high_level"].setdefault(m, []).append(
+                high_level_accuracy(
+                    ckpt / "checkpoints" / "last" / "pretrained_model",
+                    gt,
+                    demos / "meta" / "playtable_episodes.json",
+                    cfg.max_demo_episodes,
+                )
+            )
+    (out / "diagnostics.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    _plot(tasks, oracle, whole, out / "low_level.png")
+
+    def pm(values) -> str:
+        v = np.asarray(values, dtype=float)
+        return f"{100 * np.nanmean(v):.1f} ± {100 * np.nanstd(v, ddof=1 if len(v) > 1 else 0):.1f}"
+
+    lines = ["## Policy diagnostics (issue 31)", "", "### Chaining: success at subtask k given k - 1 (%)", ""]
+    lines += ["| mode | method | k=1 | 2 | 3 | 4 | 5 |", "|---|---|---|---|---|---|---|"]
+    for mode, per_method in doc["chaining"].items():
+        for m, rows in per_method.items():
+            cells = [pm([row[k] for row in rows]) for k in range(5)]
+            lines.append(f"| {mode} | {m} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "### Low level with the oracle's skill vs the whole policy (subtask mode), per task (%)",
+        "",
+    ]
+    lines += ["| task | category | oracle skill | whole policy |", "|---|---|---|---|"]
+    for t in tasks:
+        cells = [pm(v) if v else "n/a" for v in (oracle[t], whole[t])]
+        lines.append(f"| {t} | {TASKS[t].category} | " + " | ".join(cells) + " |")
+    lines += ["", "### High level alone: skill accuracy at decision frames of the policy demos (%)", ""]
+    lines += ["| method | chain/train | chain/eval | subtask/train | subtask/eval |", "|---|---|---|---|---|"]
+    for m, rows in doc["high_level"].items():
+        cells = [
+            pm([row[k] for row in rows])
+            for k in ("chain/train", "chain/eval", "subtask/train", "subtask/eval")
+        ]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        f"- {r.preset} study at {root}: {r.policy_episodes} policy demos, {r.policy_steps} steps; oracle skill: "
+        f"{cfg.episodes_per_task} one-task episodes per task and seed; mean ± std over {r.policy_seeds} seeds."
+    )
+    (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+    return {"md": out / "results.md", "png": out / "low_level.png", "json": out / "diagnostics.json"}
+
+
+@command("diagnose_policies.py")
+def main(cfg: DiagnoseConfig) -> None:
+    print(f"diagnostics: {run(cfg)['md']}")
+
+
+if __name__ == "__main__":
+    main()
