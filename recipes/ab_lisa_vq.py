@@ -23,26 +23,29 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")  # everything is local; never wait 
 from dataclasses import dataclass, field  # noqa: E402
 
 from kisa_lerobot.cli import ConfigError, command  # noqa: E402
+from kisa_lerobot.study.ab import Arm  # noqa: E402
 from kisa_lerobot.study.config import StudyConfig  # noqa: E402
 
 # arm -> lerobot-train flags; every arm but before_fix changes one hypothesis of issue 19
-ARMS: dict[str, tuple[str, ...]] = {
-    "default": (),
+ARMS: dict[str, Arm] = {
+    "default": Arm(),
     # the code trained from the sample's own window truncated at the decision (a shorter history at
     # another position than at rollout); 'all' positions need rollout's context, so governed ones
-    "window_context": ("--policy.skill_context=window", "--policy.vq_bc_positions=governed"),
+    "window_context": Arm(("--policy.skill_context=window", "--policy.vq_bc_positions=governed")),
     # behaviour cloning on the positions from the current decision on only
-    "governed_positions": ("--policy.vq_bc_positions=governed",),
+    "governed_positions": Arm(("--policy.vq_bc_positions=governed",)),
     # the rotation trick instead of the straight-through estimator
-    "rotation_trick": ("--policy.vq_estimator=rotation",),
+    "rotation_trick": Arm(("--policy.vq_estimator=rotation",)),
     # LCBC's depth for the low level (LISA's default: 1 layer)
-    "two_layers": ("--policy.policy_layers=2",),
+    "two_layers": Arm(("--policy.policy_layers=2",)),
     # the low level also reads the instruction, not only the 20-code bottleneck
-    "instruction_in_low_level": ("--policy.low_level_instruction=true",),
-    "before_fix": (
-        "--policy.skill_context=window",
-        "--policy.vq_bc_positions=governed",
-        "--policy.vq_estimator=rotation",
+    "instruction_in_low_level": Arm(("--policy.low_level_instruction=true",)),
+    "before_fix": Arm(
+        (
+            "--policy.skill_context=window",
+            "--policy.vq_bc_positions=governed",
+            "--policy.vq_estimator=rotation",
+        )
     ),
 }
 
@@ -71,6 +74,7 @@ def run_ab(cfg: ABConfig) -> dict:
     from pathlib import Path
 
     from kisa_lerobot.study import pipeline as study
+    from kisa_lerobot.study.ab import arm_runs
     from kisa_lerobot.study.config import resolve
     from kisa_lerobot.study.policy_data import stage_policy_data
     from kisa_lerobot.study.policy_training import METHOD_LABELS
@@ -86,23 +90,25 @@ def run_ab(cfg: ABConfig) -> dict:
     chains = study.stage_chains(r, root)
     data = stage_policy_data(r, root, demos, None, study.Encoders(r))
     ckpts = study.stage_policies(r, root, data, methods=["lcbc"])
-    perplexity = {}
-    for arm in cfg.arms:
-        folder = f"ab_lisa_vq/{arm}"
-        trained = study.stage_policies(r, root, data, ["lisa"], ARMS[arm], folder=f"{folder}/policies")
-        ckpts[arm] = trained["lisa"]
-        perplexity[arm] = [
-            last_perplexity(root / folder / "policies" / "lisa" / f"seed{s}" / "train.log")
-            for s in trained["lisa"]
+    files: dict[str, dict] = {
+        mode: {"lcbc": per_method["lcbc"]}  # LCBC's evaluation is the study's own
+        for mode, per_method in study.stage_eval(r, root, chains, ckpts).items()
+    }
+    arms = {a: ARMS[a] for a in cfg.arms}
+    results = arm_runs(r, root, data, chains, ["lisa"], arms, "ab_lisa_vq", lambda a, m: a, study_arm=False)
+    for mode, per_arm in results.files.items():
+        files[mode].update(per_arm)
+    perplexity = {
+        arm: [
+            last_perplexity(root / "ab_lisa_vq" / arm / "policies" / "lisa" / f"seed{s}" / "train.log")
+            for s in range(r.policy_seeds)
         ]
-    files: dict[str, dict] = {}
-    for name, per_seed in ckpts.items():
-        # LCBC's evaluation is the study's own; an arm's lies beside its policies
-        method, folder = ("lcbc", "eval") if name == "lcbc" else ("lisa", f"ab_lisa_vq/{name}/eval")
-        for mode, per_method in study.stage_eval(r, root, chains, {method: per_seed}, folder=folder).items():
-            files.setdefault(mode, {})[name] = per_method[method]
-    first = next(iter(ckpts[cfg.arms[0]].values()))
-    codes = json.loads((Path(first) / "config.json").read_text(encoding="utf-8"))["num_codes"]
+        for arm in cfg.arms
+    }
+    first = root / "ab_lisa_vq" / cfg.arms[0] / "policies" / "lisa" / "seed0" / "train" / "checkpoints"
+    codes = json.loads((first / "last" / "pretrained_model" / "config.json").read_text(encoding="utf-8"))[
+        "num_codes"
+    ]
     labels = {"lcbc": METHOD_LABELS["lcbc"], **{a: f"LISA:{a}" for a in cfg.arms}}
     groups = {mode: summarise_methods(per_method, labels) for mode, per_method in files.items()}
     out = root / "ab_lisa_vq"
@@ -111,7 +117,7 @@ def run_ab(cfg: ABConfig) -> dict:
         f"batch {r.policy_batch_size}, {r.eval_chains} chains of 5, env seed {r.eval_seed}; mean ± sample "
         f"std over {r.policy_seeds} policy seed(s). Every LISA arm: --policy.skill_source=vq.",
         *(
-            f"`{a}`: {' '.join(ARMS[a]) or 'the policy defaults'}; code perplexity at the end of training "
+            f"`{a}`: {' '.join(ARMS[a].flags) or 'the policy defaults'}; code perplexity at the end of training "
             f"(of {codes} codes): " + ", ".join("n/a" if p is None else f"{p:.1f}" for p in perplexity[a])
             for a in cfg.arms
         ),

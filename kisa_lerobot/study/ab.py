@@ -27,6 +27,9 @@ class Arm:
     steps: float = 1.0
     """Training steps, times the preset's ``policy_steps``."""
 
+    def steps_for(self, policy_steps: int) -> int:
+        return max(1, int(round(policy_steps * self.steps)))
+
 
 @dataclass
 class ArmResults:
@@ -46,18 +49,20 @@ def arm_runs(
     arms: Mapping[str, Arm],
     folder: str,
     label: Callable[[str, str], str] = lambda arm, method: f"{method}:{arm}",
+    study_arm: bool = True,
 ) -> ArmResults:
-    """Train and evaluate every (arm, method) under ``root / folder / arm``; an arm equal to ``Arm()``
-    is the study itself: its runs and evaluations are the study's own (``policies/``, ``eval/``)."""
+    """Train and evaluate every (arm, method) under ``root / folder / arm``. With ``study_arm`` an arm
+    equal to ``Arm()`` is the study itself: its runs and evaluations are the study's own
+    (``policies/``, ``eval/``)."""
     from kisa_lerobot.study import pipeline as study
 
     files: dict[str, dict] = {}
     train_s: dict[str, list[float]] = {}
     steps: dict[str, int] = {}
     for name, arm in arms.items():
-        n = max(1, int(round(r.policy_steps * arm.steps)))
+        n = arm.steps_for(r.policy_steps)
         ra = Resolved({**r.values, "policy_steps": n})
-        base = "" if arm == Arm() else f"{folder}/{name}/"
+        base = "" if study_arm and arm == Arm() else f"{folder}/{name}/"
         trained = study.stage_policies(ra, root, data, list(methods), arm.flags, folder=f"{base}policies")
         evals = study.stage_eval(ra, root, chains, trained, folder=f"{base}eval")
         for method in methods:

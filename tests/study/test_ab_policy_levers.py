@@ -1,0 +1,75 @@
+"""recipes/ab_policy_levers.py and recipes/diagnose_policies.py beside a finished study."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+from study_helpers import REPO
+
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"}
+
+
+def _run(script: str, *args: str, timeout: int = 900) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "recipes" / script), *args],
+        cwd=REPO,
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-4000:]
+    return proc
+
+
+def test_an_arms_budget_scales_the_presets_steps():
+    from kisa_lerobot.study.ab import Arm
+
+    assert Arm(steps=2.0).steps_for(2000) == 4000 and Arm(steps=0.4).steps_for(2) == 1
+
+
+def test_levers_reuse_the_study_and_train_each_arm_with_its_flags_and_budget(study_run):
+    root, _ = study_run
+    proc = _run(
+        "ab_policy_levers.py",
+        "--preset=ci",
+        f"--output_dir={root}",
+        "--progress=false",
+        "--arms=[default,chunk10_ensemble]",
+        "--ab_methods=[lisa_gt]",
+    )
+    for stage in ("demos/policy", "eval_chains", "policy_data/ground_truth", "policies/lisa_gt"):
+        assert f"[skip] {stage}" in proc.stdout, stage  # the study's work, reused: default is the study
+    out = root / "ab_policy_levers"
+    chunked = out / "chunk10_ensemble" / "policies" / "lisa_gt" / "seed0" / "train" / "checkpoints" / "last"
+    policy = json.loads((chunked / "pretrained_model" / "train_config.json").read_text())["policy"]
+    assert (policy["chunk_size"], policy["temporal_ensemble_coeff"]) == (10, 0.01)
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert [(r["instruction_mode"], r["method"]) for r in rows] == [
+        (mode, f"lisa_gt:{a}") for mode in ("subtask", "chain") for a in ("default", "chunk10_ensemble")
+    ]
+    assert "training" in (out / "results.md").read_text()  # each row's wall time is reported
+
+
+def test_diagnostics_of_a_finished_study(study_run):
+    root, _ = study_run
+    _run(
+        "diagnose_policies.py",
+        "--preset=ci",
+        f"--output_dir={root}",
+        "--progress=false",
+        "--episodes_per_task=1",
+        "--max_demo_episodes=2",
+    )
+    doc = json.loads((root / "diagnostics" / "diagnostics.json").read_text())
+    per_task = doc["oracle_skill"]["lisa_gt"][0]
+    assert set(per_task) == set(doc["tasks"]) and all(v["attempts"] == 1 for v in per_task.values())
+    accuracy = doc["high_level"]["lisa_gt"][0]
+    assert set(accuracy) == {"chain/train", "chain/eval", "subtask/train", "subtask/eval"}
+    assert all(0.0 <= a <= 1.0 for a in accuracy.values())
+    assert set(doc["chaining"]) == {"subtask", "chain"} and "lcbc" in doc["chaining"]["subtask"]
+    assert (root / "diagnostics" / "low_level.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
