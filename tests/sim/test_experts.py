@@ -140,3 +140,33 @@ def test_button_expert_demonstrates_a_half_pressed_button(physics_env, led):
         f"the button was part-way down for {len(half)} step(s): {np.round(depth, 4).tolist()}"
     )
     assert all(dz < 0 for dz in half), "the expert stopped pushing on a half-pressed button"
+
+
+def test_dart_records_the_experts_correction_from_the_perturbed_state(physics_env):
+    """With --perturb_actions the env executes the expert's move plus noise, and what the demos record
+    (``expert.label``) is the expert's own move from the state that noise led to: it points from the
+    current hand position to the phase's target, and the executed action is the label plus noise on
+    the translation only."""
+    from kisa_lerobot.sim.playtable.env import POS_SCALE
+    from kisa_lerobot.sim.playtable.experts import tcp
+    from kisa_lerobot.sim.playtable.state import SymbolicState
+
+    physics_env.reset(seed=3, options={"initial_state": SymbolicState(), "tasks": ["open_drawer"]})
+    expert = make_expert("open_drawer", np.random.default_rng(0), perturb=0.3)
+    expert.noise = 0.0  # the expert's own jitter off: its label is then a function of the state alone
+    moves = corrections = 0
+    for _ in range(120):
+        before = tcp(physics_env)
+        action = expert.act(physics_env)
+        label = expert.label
+        if expert.done:
+            break
+        if expert._frozen is not None and np.abs(label[:3]).max() > 0.05:  # a move toward a target
+            moves += 1
+            towards = (expert._frozen[0] - before) / POS_SCALE
+            cos = towards @ label[:3] / (np.linalg.norm(towards) * np.linalg.norm(label[:3]))
+            assert cos > 0.999  # straight at the target from where the hand is now
+            assert np.allclose(action[3:], label[3:]) and not np.allclose(action[:3], label[:3])
+            corrections += int(np.linalg.norm(action[:3] - label[:3]) > 0.1)
+        physics_env.step(action)
+    assert moves > 20 and corrections > 10
