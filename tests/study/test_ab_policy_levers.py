@@ -73,3 +73,49 @@ def test_diagnostics_of_a_finished_study(study_run):
     assert all(0.0 <= a <= 1.0 for a in accuracy.values())
     assert set(doc["chaining"]) == {"subtask", "chain"} and "lcbc" in doc["chaining"]["subtask"]
     assert (root / "diagnostics" / "low_level.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_act_peer_trains_lerobots_act_on_one_tasks_segments(study_run, tmp_path):
+    import shutil
+
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root, _ = study_run
+    copy = tmp_path / "study"
+    shutil.copytree(root, copy)  # the peer's folders stay out of the shared study
+    episodes = json.loads(
+        (copy / "demos" / "policy" / "data" / "train" / "meta" / "playtable_episodes.json").read_text()
+    )
+    task = episodes[0]["tasks"][0]
+    _run(
+        "act_peer.py",
+        "--preset=ci",
+        f"--output_dir={copy}",
+        "--progress=false",
+        "--act_steps=2",
+        "--episodes_per_task=1",
+        f"--act_tasks=[{task}]",
+    )
+    ds = LeRobotDataset(
+        f"local/act_peer_{task}", root=copy / "act_peer" / "data" / task, video_backend="pyav"
+    )
+    lengths = [
+        k + 1 - s
+        for e in episodes
+        for t, s, k in zip(
+            e["tasks"], [0, *[x + 1 for x in e["keyframes"][:-1]]], e["keyframes"], strict=True
+        )
+        if t == task
+    ]
+    assert list(np.diff([0, *ds.meta.episodes["dataset_to_index"]])) == lengths  # one episode per segment
+    doc = json.loads((copy / "act_peer" / "act_peer.json").read_text())
+    assert set(doc["act"]) == {task} and 0.0 <= doc["act"][task] <= 1.0
+    config = json.loads(
+        (
+            copy / "act_peer" / task / "train" / "checkpoints" / "last" / "pretrained_model" / "config.json"
+        ).read_text()
+    )
+    assert (
+        config["type"] == "act" and config["chunk_size"] == 20 and config["temporal_ensemble_coeff"] == 0.01
+    )
