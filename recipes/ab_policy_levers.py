@@ -34,6 +34,8 @@ ARMS: dict[str, Arm] = {
     "binary_gripper": Arm(("--policy.binary_gripper=true",)),
     "state_noise": Arm(("--policy.state_noise_std=0.1",)),
     "steps_x2": Arm(steps=2.0),
+    # half the width: a step about half the cost, so twice the steps in about the same time
+    "width64_steps_x2": Arm(("--policy.d_model=64",), steps=2.0),
 }
 
 
