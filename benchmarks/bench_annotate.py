@@ -207,7 +207,7 @@ def bench_workers(args, work: Path, n_eps: int, n_frames: int) -> None:
     import shutil
 
     from kisa_lerobot.pipeline.sharded_annotation import AnnotateShard, MergeShards, shard_timing
-    from kisa_lerobot.sharding import ShardedJobConfig, run_shards
+    from kisa_lerobot.sharding.jobs import ShardedJobConfig, run_shards
 
     counts = [int(c) for c in args.workers_axis.split(",") if c]
     if not counts:

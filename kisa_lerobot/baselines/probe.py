@@ -18,9 +18,9 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
+from kisa_lerobot.model.batch import episode_batch
 from kisa_lerobot.model.inference import Segmentation, runs_segmentation
 from kisa_lerobot.model.temporal import TemporalConfig, TemporalModule
-from kisa_lerobot.pipeline.episodes import episode_batch
 
 
 @dataclass

@@ -3,16 +3,13 @@
 Shows the dataset layer end to end on real files (video encoding, the three annotation columns,
 ``meta/skills.json``, LeRobot-native subtask rows) in well under a minute:
 
-    python -m kisa_lerobot.data.quickstart --output_dir=outputs/quickstart --num_episodes=3
+    kisa-quickstart --output_dir=outputs/quickstart --num_episodes=3   # kisa_lerobot.commands.quickstart
 """
 
-import json
 import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-
-from kisa_lerobot.cli import command
 
 
 @dataclass
@@ -76,26 +73,3 @@ def run(cfg: QuickstartConfig) -> dict:
         "seconds": round(time.perf_counter() - t0, 1),
     }
     return summary
-
-
-@command("kisa-quickstart")
-def main(cfg: QuickstartConfig) -> None:
-    summary = run(cfg)
-    print("\n=== kisa-lerobot quickstart ===")
-    print(f"synthetic source dataset : {summary['source']}")
-    print(f"annotated copy           : {summary['annotated']}")
-    print(
-        f"episodes {summary['episodes']}, frames {summary['frames']}, segments {summary['segments']}, "
-        f"keyframes {summary['keyframes']}; skills {summary['skills']}"
-    )
-    print(f"episode 0 task: {summary['episode0_task']!r}")
-    for start, content in summary["episode0_subtasks"]:
-        print(f"  active_at(frame {start:3d}) -> {content!r}")
-    print(f"provenance: {json.dumps(summary['provenance'])}")
-    print(
-        f"round trip ground truth -> columns -> ground truth: identical ({summary['seconds']} s after imports)"
-    )
-
-
-if __name__ == "__main__":
-    main()

@@ -118,3 +118,12 @@ class EpisodeBatch:
             segment_end=fields["end"],
             episode_ids=torch.tensor(list(episode_ids), dtype=torch.long),
         )
+
+
+def episode_batch(episodes) -> EpisodeBatch:
+    """The padded batch of ``episodes``' inputs (frames, then any state) with their true segments;
+    an episode is anything with ``inputs``, ``segments`` and ``episode_index`` (the pipeline's
+    ``LabelledEpisode``), so the baselines batch episodes without the pipeline."""
+    return EpisodeBatch.from_episodes(
+        [e.inputs for e in episodes], [e.segments for e in episodes], [e.episode_index for e in episodes]
+    )

@@ -1,6 +1,6 @@
 """KISA end to end: training loop, checkpoints, the annotator, the evaluation harness and plots.
 
-The thin command-line entry points (``kisa_lerobot.train`` / ``annotate`` / ``evaluate``) only parse a
+The thin command-line entry points (``kisa_lerobot.commands``: train, annotate, evaluate) only parse a
 config and call into this package, so everything here is importable and testable from Python.
 Heavy libraries (LeRobot, transformers) are imported by the functions that need them.
 """

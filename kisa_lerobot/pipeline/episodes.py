@@ -21,7 +21,6 @@ from kisa_lerobot.data.annotation import EpisodeAnnotation
 from kisa_lerobot.data.columns import UNKNOWN_SKILL
 from kisa_lerobot.encoders.base import NonFiniteEmbeddingError
 from kisa_lerobot.encoders.sampling import FrameSampling
-from kisa_lerobot.model.batch import EpisodeBatch
 
 log = logging.getLogger(__name__)
 
@@ -56,13 +55,6 @@ class LabelledEpisode:
     @property
     def sampled_skills(self) -> np.ndarray:
         return np.asarray(self.truth.skill_index)[self.indices]
-
-
-def episode_batch(episodes) -> EpisodeBatch:
-    """The padded batch of ``episodes``' inputs (frames, then any state) with their true segments."""
-    return EpisodeBatch.from_episodes(
-        [e.inputs for e in episodes], [e.segments for e in episodes], [e.episode_index for e in episodes]
-    )
 
 
 def vision_only(episodes: list[LabelledEpisode]) -> list[LabelledEpisode]:

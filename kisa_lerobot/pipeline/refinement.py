@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from kisa_lerobot.metrics import aggregate, selection_score
-from kisa_lerobot.model.batch import EpisodeBatch
+from kisa_lerobot.model.batch import EpisodeBatch, episode_batch
 from kisa_lerobot.model.inference import Segmentation
 from kisa_lerobot.model.refiner import (
     RefinerConfig,
@@ -27,7 +27,7 @@ from kisa_lerobot.model.refiner import (
     split_outputs,
 )
 from kisa_lerobot.model.temporal import TemporalModule
-from kisa_lerobot.pipeline.episodes import LabelledEpisode, episode_batch
+from kisa_lerobot.pipeline.episodes import LabelledEpisode
 from kisa_lerobot.pipeline.predict import prediction_metrics, to_native
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kisa_lerobot.sharding import (
+from kisa_lerobot.sharding.jobs import (
     ShardingError,
     default_work_dir,
     prepare_work_dir,
@@ -227,7 +227,7 @@ class MergeShards:
 
 def annotate_sharded(cfg, library, new_repo_id: str, output_dir: Path) -> Path | None:
     """``kisa-annotate`` with ``--executor`` set (``cfg`` is an ``AnnotateConfig`` whose flags
-    ``kisa_lerobot.annotate.run`` has checked). Every check the serial path makes before decoding
+    ``kisa_lerobot.pipeline.annotate_job.run`` has checked). Every check the serial path makes before decoding
     runs here, before any rank starts. Returns the output path, or None once SLURM jobs are
     submitted."""
     from kisa_lerobot.data import open_dataset

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from kisa_lerobot.cli import ConfigError, OutputExistsError
 from kisa_lerobot.data.ground_truth import NoAnnotationsError
 from kisa_lerobot.metrics import aggregate, selection_score
-from kisa_lerobot.model.batch import EpisodeBatch
+from kisa_lerobot.model.batch import EpisodeBatch, episode_batch
 from kisa_lerobot.model.chain_alignment import DurationPrior
 from kisa_lerobot.model.inference import PeakConfig, segment_from_similarity
 from kisa_lerobot.model.losses import LossConfig, kisa_loss, library_wide_loss
@@ -44,7 +44,7 @@ from kisa_lerobot.pipeline.checkpoint import (
     save_checkpoint,
 )
 from kisa_lerobot.pipeline.data_parallel import DataParallel, main_first
-from kisa_lerobot.pipeline.episodes import LabelledEpisode, episode_batch
+from kisa_lerobot.pipeline.episodes import LabelledEpisode
 from kisa_lerobot.pipeline.predict import (
     ChainSearchConfig,
     PeakSearchConfig,

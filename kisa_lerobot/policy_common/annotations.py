@@ -50,7 +50,7 @@ def _missing_message(what: str, dataset_meta) -> str:
         f"{what} in dataset {getattr(dataset_meta, 'repo_id', '?')!r} (root {getattr(dataset_meta, 'root', '?')}). "
         f"--policy.skill_source=annotations trains on the per-frame {SKILL_INDEX!r} column and the skill "
         f"library {SKILLS_META_FILE}. Produce an annotated copy of the dataset first with `kisa-annotate` "
-        "(KISA, kisa_lerobot/annotate.py) or with the ground-truth writer "
+        "(KISA, kisa_lerobot/commands/annotate.py) or with the ground-truth writer "
         "kisa_lerobot.data.writer.write_annotated_dataset, and train on that copy; or use "
         "--policy.skill_source=vq for unsupervised skill discovery."
     )

@@ -1,2 +1,2 @@
 """``kisa-report``'s parts: what is shown (``collect``), the inline plots and thumbnails
-(``figures``) and the self-contained HTML page (``page``)."""
+(``figures``), the self-contained HTML page (``page``) and the report of a dataset (``build``)."""

@@ -39,6 +39,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from kisa_lerobot.study.backbones import Encoders
 from kisa_lerobot.study.config import Resolved, StudyConfig, resolve
 from kisa_lerobot.study.policy_data import needed_variants, stage_policy_data, variant_alignment
 from kisa_lerobot.study.stages import Stage, run_stage
@@ -46,7 +47,8 @@ from kisa_lerobot.study.stages import Stage, run_stage
 
 def demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test: int):
     from kisa_lerobot.encoders.embed import split_camera_key
-    from kisa_lerobot.sim.playtable.demos import GRIPPER_KEY, DemoConfig, balanced_shard_size
+    from kisa_lerobot.sim.playtable.dataset_layout import GRIPPER_KEY
+    from kisa_lerobot.sim.playtable.demos import DemoConfig, balanced_shard_size
 
     return DemoConfig(
         output_dir=str(out),
@@ -91,9 +93,9 @@ def _paths(d: dict) -> dict[str, str]:
 
 
 def stage_chains(r: Resolved, root: Path) -> Path:
+    from kisa_lerobot.sim.playtable.chain_files import save_chains
     from kisa_lerobot.sim.playtable.chains import sample_chains
     from kisa_lerobot.sim.playtable.tasks import task_set
-    from kisa_lerobot.study.rollout import save_chains
 
     d = root / "eval_chains"
     conf = {"num_chains": r.eval_chains, "seed": r.eval_seed, "length": 5, "task_set": r.task_set}
@@ -152,32 +154,6 @@ def uses_library_wide_kisa(r: Resolved) -> bool:
     """Whether some method trains on KISA labels chosen from the whole library (the paper's setting)."""
     aligned = variant_alignment(r.align_to_task)
     return any(v.startswith("kisa") and not aligned[v] for v in needed_variants(r.methods))
-
-
-class Encoders:
-    """The frozen backbones, loaded once and only if a stage needs them."""
-
-    def __init__(self, r: Resolved):
-        self.r = r
-        self._vision = self._text = None
-
-    @property
-    def vision(self):
-        if self._vision is None:
-            from kisa_lerobot.encoders import make_vision_encoder
-
-            self._vision = make_vision_encoder(
-                "efficientnet-lite0", image_size=self.r.kisa_image_size, device=self.r.device
-            )
-        return self._vision
-
-    @property
-    def text(self):
-        if self._text is None:
-            from kisa_lerobot.encoders import make_text_encoder
-
-            self._text = make_text_encoder("minilm", device=self.r.device)
-        return self._text
 
 
 def stage_kisa(r: Resolved, root: Path, demos: dict[str, Path], enc: Encoders) -> Path:
@@ -269,7 +245,8 @@ def stage_eval(
 ) -> dict:
     """e. Every checkpoint on the same chains and env seeds, in each instruction mode, one vector env
     per mode, under ``root / folder``: ``{mode: {method: {seed: result.json}}}``."""
-    from kisa_lerobot.study.rollout import evaluate_checkpoint, load_chains, make_rollout_env
+    from kisa_lerobot.sim.playtable.chain_files import load_chains
+    from kisa_lerobot.study.rollout import evaluate_checkpoint, make_rollout_env
 
     chains = load_chains(chains_path)
     files: dict[str, dict] = {}

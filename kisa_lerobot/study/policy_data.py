@@ -30,8 +30,8 @@ from kisa_lerobot.data.annotation import EpisodeAnnotation
 from kisa_lerobot.study.stages import Stage, run_stage
 
 if TYPE_CHECKING:
+    from kisa_lerobot.study.backbones import Encoders
     from kisa_lerobot.study.config import Resolved
-    from kisa_lerobot.study.pipeline import Encoders
 
 COPIED_META_FILES = ("meta/skills.json", "meta/playtable_episodes.json")
 

@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from kisa_lerobot.cli import UserError
+from kisa_lerobot.sim.playtable.chain_files import load_chains, save_chains  # noqa: F401 (also importable from here)
 from kisa_lerobot.sim.playtable.chain_policies import BatchedPolicyAdapter, LeRobotPolicyAdapter
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, SymbolicState
 
@@ -146,25 +146,6 @@ def untrained_policy(policy_type: str, device: str = "cpu", **config_kwargs):
     }
     cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
     return get_policy_class(policy_type)(cfg).to(device).eval()
-
-
-def chains_to_json(chains: Sequence[Chain]) -> list[dict[str, Any]]:
-    return [{"initial_state": asdict(s), "tasks": list(t)} for s, t in chains]
-
-
-def chains_from_json(doc: list[dict[str, Any]]) -> list[Chain]:
-    return [(SymbolicState(**c["initial_state"]), list(c["tasks"])) for c in doc]
-
-
-def save_chains(chains: Sequence[Chain], path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(chains_to_json(chains), indent=1) + "\n", encoding="utf-8")
-    return path
-
-
-def load_chains(path: str | Path) -> list[Chain]:
-    return chains_from_json(json.loads(Path(path).read_text(encoding="utf-8")))
 
 
 def rollout_checkpoint(

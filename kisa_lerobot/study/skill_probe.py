@@ -6,7 +6,7 @@ the skill predictor's first choice there measures the high level alone — e.g. 
 first clause of "open the drawer, then turn on the led, ..." — with no rollout (env resets only).
 Only for ``--policy.skill_source=annotations`` checkpoints, whose skills have names.
 
-    python -m kisa_lerobot.study.skill_probe --checkpoint=<run>/checkpoints/last/pretrained_model
+    python -m kisa_lerobot.commands.skill_probe --checkpoint=<run>/checkpoints/last/pretrained_model
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-import draccus
 from tqdm import tqdm
 
+from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.study.rollout import CheckpointChainPolicy, make_rollout_env
 
 
@@ -83,20 +83,13 @@ def first_skill_accuracy(
     }
 
 
-def main(cfg: SkillProbeConfig | None = None) -> dict:
-    cfg = cfg or draccus.parse(SkillProbeConfig)
+def probe(cfg: SkillProbeConfig) -> dict:
+    """``first_skill_accuracy`` with ``cfg``'s settings, written to ``cfg.output`` when given."""
     if not cfg.checkpoint:
-        raise SystemExit("--checkpoint is required (a LISA lerobot-train run trained on annotations).")
+        raise ConfigError("--checkpoint is required (a LISA lerobot-train run trained on annotations).")
     result = first_skill_accuracy(
         cfg.checkpoint, cfg.num_chains, cfg.seed, cfg.task_set, cfg.chain_length, cfg.device
     )
-    print(f"first-skill accuracy {result['accuracy']:.3f} over {result['num_chains']} chains")
-    for task, (h, n) in result["per_task"].items():
-        print(f"  {task}: {h}/{n}")
     if cfg.output:
         Path(cfg.output).write_text(json.dumps(result, indent=2), encoding="utf-8")
     return result
-
-
-if __name__ == "__main__":
-    main()

@@ -18,7 +18,7 @@ from calvin_fixture import (
     write_frame,
 )
 
-from kisa_lerobot.convert_calvin import main
+from kisa_lerobot.commands.convert_calvin import main
 from kisa_lerobot.data.calvin.convert import ConvertCalvinConfig, convert_calvin
 from kisa_lerobot.data.calvin.episodes import plan_episodes
 from kisa_lerobot.data.calvin.raw import CalvinFormatError, FrameFiles, read_recordings, read_windows

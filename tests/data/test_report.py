@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from data_helpers import mixed_annotations
 
+from kisa_lerobot.commands.report import main
 from kisa_lerobot.data.writer import write_annotated_dataset
-from kisa_lerobot.report import main
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_FLAGS = [

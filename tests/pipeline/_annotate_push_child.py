@@ -10,7 +10,7 @@ from huggingface_hub import repocard
 
 repocard.RepoCard.validate = lambda self, repo_type=None: None
 
-from kisa_lerobot.annotate import main  # noqa: E402
+from kisa_lerobot.commands.annotate import main  # noqa: E402
 
 sys.argv = ["kisa-annotate", *sys.argv[1:]]
 main()

@@ -8,7 +8,6 @@ import shutil
 import numpy as np
 import pytest
 
-from kisa_lerobot.annotate import AnnotateConfig, run
 from kisa_lerobot.data import iter_episodes, open_dataset, read_annotations, read_skills_metadata
 from kisa_lerobot.model.chain_alignment import (
     ChainAlignConfig,
@@ -16,6 +15,7 @@ from kisa_lerobot.model.chain_alignment import (
     TaskNotInLibraryError,
     parse_chain,
 )
+from kisa_lerobot.pipeline.annotate_job import AnnotateConfig, run
 from kisa_lerobot.pipeline.annotator import KisaAnnotator
 from kisa_lerobot.pipeline.checkpoint import CheckpointError, load_checkpoint
 from kisa_lerobot.pipeline.training import summarize

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kisa_lerobot.annotate import AnnotateConfig, run
 from kisa_lerobot.data import iter_episodes, open_dataset, read_annotations, read_skills_metadata
 from kisa_lerobot.data.columns import KEYFRAME, SKILL_CONFIDENCE, SKILL_INDEX
+from kisa_lerobot.pipeline.annotate_job import AnnotateConfig, run
 from kisa_lerobot.pipeline.annotator import KisaAnnotator
 
 
@@ -60,7 +60,7 @@ def test_annotation_is_streamed_one_episode_at_a_time(trained, labelled):
 
 
 def test_annotate_selected_episodes_with_lerobot_edit_dataset_flags(trained, labelled, tmp_path, capsys):
-    from kisa_lerobot.annotate import main
+    from kisa_lerobot.commands.annotate import main
 
     ckpt_dir, _, _ = trained
     source = labelled[0]  # no annotation columns: the episodes left out come out unknown

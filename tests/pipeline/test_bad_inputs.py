@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import torch
 
-from kisa_lerobot.annotate import AnnotateConfig, run
 from kisa_lerobot.data import CameraKeyError, NoAnnotationsError, Skill, SkillLibrary, SkillLibraryError
 from kisa_lerobot.data.synthetic import make_synthetic_dataset
 from kisa_lerobot.encoders import (
@@ -19,6 +18,7 @@ from kisa_lerobot.encoders import (
     make_vision_encoder,
 )
 from kisa_lerobot.encoders.cache import CacheKey, dataset_fingerprint
+from kisa_lerobot.pipeline.annotate_job import AnnotateConfig, run
 from kisa_lerobot.pipeline.annotator import EpisodeTooShortError, KisaAnnotator
 from kisa_lerobot.pipeline.checkpoint import CONFIG_FILE, CheckpointMismatchError, SkillLibraryMismatchError
 from kisa_lerobot.pipeline.training import run_training

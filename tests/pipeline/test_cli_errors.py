@@ -9,7 +9,7 @@ import json
 
 import pytest
 
-from kisa_lerobot import annotate, evaluate, train
+from kisa_lerobot.commands import annotate, evaluate, train
 from kisa_lerobot.cli import DEBUG_ENV
 
 

@@ -11,11 +11,11 @@ import matplotlib.image as mpimg
 import pytest
 from pipeline_helpers import small_train_config
 
-from kisa_lerobot.annotate import AnnotateConfig, output_paths
 from kisa_lerobot.baselines.ft import FTConfig
 from kisa_lerobot.cli import ConfigError, parse_config
 from kisa_lerobot.data import open_dataset, read_annotations, read_skill_library
 from kisa_lerobot.model.losses import LossConfig, library_wide_loss
+from kisa_lerobot.pipeline.annotate_job import AnnotateConfig, output_paths
 from kisa_lerobot.pipeline.evaluation import ABLATIONS, EvalConfig, _ablation_config, run_evaluation
 from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 

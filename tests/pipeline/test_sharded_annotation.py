@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from kisa_lerobot.annotate import AnnotateConfig, run
+from kisa_lerobot.pipeline.annotate_job import AnnotateConfig, run
 from kisa_lerobot.pipeline.sharded_annotation import AnnotateShard
 
 

@@ -123,7 +123,7 @@ def test_kisa_train_defaults_are_the_library_wide_annotator(labelled, tmp_path):
     """``kisa-train`` with no settings but the data's: the robot state, the motion input, the loss
     without history negatives, early stopping, the offline refiner, and a nested flag that keeps the
     other defaults."""
-    from kisa_lerobot import train
+    from kisa_lerobot.commands import train
     from kisa_lerobot.model.losses import library_wide_loss
 
     out = tmp_path / "ckpt"

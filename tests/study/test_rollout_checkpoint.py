@@ -7,9 +7,9 @@ import json
 
 import pytest
 
+from kisa_lerobot.sim.playtable.chain_files import load_chains
 from kisa_lerobot.study.rollout import (
     CheckpointNotFoundError,
-    load_chains,
     load_pretrained,
     resolve_pretrained_dir,
     rollout_checkpoint,

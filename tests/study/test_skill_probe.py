@@ -10,13 +10,13 @@ import torch
 from kisa_lerobot.sim.playtable.chains import chain_instruction, sample_chains
 from kisa_lerobot.sim.playtable.tasks import get_task, task_set
 from kisa_lerobot.study.rollout import load_pretrained
-from kisa_lerobot.study.skill_probe import SkillProbeConfig, first_skill_accuracy, main
+from kisa_lerobot.study.skill_probe import SkillProbeConfig, first_skill_accuracy, probe
 
 
 def test_probe_counts_the_high_levels_first_choice(study_run, tmp_path):
     root, _ = study_run
     ckpt = root / "policies/lisa_gt/seed0/train"
-    out = main(SkillProbeConfig(checkpoint=str(ckpt), num_chains=6, seed=5, output=str(tmp_path / "p.json")))
+    out = probe(SkillProbeConfig(checkpoint=str(ckpt), num_chains=6, seed=5, output=str(tmp_path / "p.json")))
     assert json.loads((tmp_path / "p.json").read_text()) == out
     assert out["num_chains"] == 6 and sum(n for _, n in out["per_task"].values()) == 6
     chains = sample_chains(6, 5, 5, tasks=task_set("articulated"))

@@ -19,7 +19,7 @@ Frame files are read one at a time. The episodes are split into ``--tasks`` cont
 about equal frames; rank ``r`` writes chunk ``r`` as a LeRobot dataset shard (atomically), and the
 final step merges the shards (``lerobot.datasets.dataset_tools.merge_datasets``) and writes the
 annotated output (atomically). An interrupted run resumes from the shards that exist (see
-``kisa_lerobot.sharding``). A malformed file stops the run with an error naming it; the output does
+``kisa_lerobot.sharding.jobs``). A malformed file stops the run with an error naming it; the output does
 not appear and no partial shard is left.
 """
 
@@ -53,7 +53,7 @@ from kisa_lerobot.data.calvin.raw import (
     read_windows,
     split_dir,
 )
-from kisa_lerobot.sharding import (
+from kisa_lerobot.sharding.jobs import (
     ShardedJobConfig,
     ShardingError,
     default_work_dir,
@@ -117,7 +117,7 @@ def calvin_features(gripper_camera: bool = True) -> dict:
 
 def check_tasks(windows: list[Window], source: Path) -> None:
     """Every window's task must be one of CALVIN's 34 task ids."""
-    from kisa_lerobot.sim.playtable.tasks import TASKS
+    from kisa_lerobot.data.calvin.vocabulary import TASKS
 
     for w in windows:
         if w.task not in TASKS:
@@ -128,7 +128,7 @@ def check_tasks(windows: list[Window], source: Path) -> None:
 
 
 def episode_task(episode: CalvinEpisode) -> str:
-    from kisa_lerobot.sim.playtable.chains import chain_instruction
+    from kisa_lerobot.data.calvin.vocabulary import chain_instruction
 
     return chain_instruction([w.task for w in episode.windows], "train")
 
@@ -234,8 +234,8 @@ class MergeShards:
         from lerobot.datasets.dataset_tools import merge_datasets
 
         from kisa_lerobot.data import EpisodeAnnotation, open_dataset, write_annotated_dataset
+        from kisa_lerobot.data.calvin.vocabulary import skill_index_of_task, skill_library
         from kisa_lerobot.data.writer import _quiet_backend_probe, default_provenance
-        from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library
 
         episodes = self.shards.episodes()
         chunks = balanced_chunks([e.length for e in episodes], self.world_size)

@@ -41,9 +41,9 @@ from functools import cache
 
 import numpy as np
 
+from kisa_lerobot.data.calvin.vocabulary import TASKS, chain_instruction, join_instructions  # noqa: F401
 from kisa_lerobot.sim.playtable.initial_states import balanced_initial_states, sample_initial_state
 from kisa_lerobot.sim.playtable.state import BLOCKS, SymbolicState
-from kisa_lerobot.sim.playtable.tasks import TASKS
 
 GRASPED = "grasped"
 STACKED_TOP = "stacked_top"
@@ -303,17 +303,6 @@ def sample_chains(
         sample_chain(rng, length, s, exclude, distinct_categories, tasks)
         for s in balanced_initial_states(n, rng)
     ]
-
-
-def chain_instruction(chain: Sequence[str], phrasing: str = "eval") -> str:
-    """The whole chain as one instruction: its tasks' instructions joined by ", then ", in the
-    held-out evaluation phrasings ("eval") or the first training ones ("train")."""
-    return join_instructions([TASKS[t].phrase(phrasing) for t in chain])
-
-
-def join_instructions(instructions: Sequence[str]) -> str:
-    """Subtask instructions as one chain instruction (what a demo's `task` holds)."""
-    return ", then ".join(instructions)
 
 
 def current_instruction(chain: Sequence[str], subtask: int, mode: str, phrasing: str = "eval") -> str:

@@ -35,7 +35,7 @@ def save_contact_sheet(
     import matplotlib.pyplot as plt
 
     from kisa_lerobot.data import iter_episodes, open_dataset, read_annotations, read_skill_library
-    from kisa_lerobot.sim.playtable.demos import STATIC_KEY
+    from kisa_lerobot.sim.playtable.dataset_layout import STATIC_KEY
 
     root = Path(dataset_root)
     ds = open_dataset(root=root)
@@ -118,7 +118,7 @@ def save_dataset_sheet(
     import matplotlib.pyplot as plt
 
     from kisa_lerobot.data import iter_episodes, open_dataset
-    from kisa_lerobot.sim.playtable.demos import GRIPPER_KEY, SCENE_META_FILE, STATIC_KEY
+    from kisa_lerobot.sim.playtable.dataset_layout import GRIPPER_KEY, SCENE_META_FILE, STATIC_KEY
 
     root = Path(dataset_root)
     ds = open_dataset(root=root)

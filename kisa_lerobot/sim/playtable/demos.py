@@ -9,7 +9,7 @@ only once complete (written beside, then renamed), so an interrupted run resumes
 exist without duplicating or losing episodes; episode ``i`` of a split always gets the same seed, so
 the result does not depend on the number of workers.
 
-    python -m kisa_lerobot.sim.playtable.demos --output_dir=outputs/playtable_demos --train_episodes=100
+    kisa-playtable-demos --output_dir=outputs/playtable_demos --train_episodes=100   # kisa_lerobot.commands
 """
 
 from __future__ import annotations
@@ -29,14 +29,16 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from kisa_lerobot.cli import ConfigError, command
+from kisa_lerobot.cli import ConfigError
+from kisa_lerobot.sim.playtable.dataset_layout import (
+    EPISODES_META_FILE,
+    GRIPPER_KEY,
+    SCENE_META_FILE,
+    STATIC_KEY,
+)
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, ROBOT_OBS_DIM, SCENE_OBS_DIM, SymbolicState
 
-STATIC_KEY = "observation.images.static"
-GRIPPER_KEY = "observation.images.gripper"
 SPLIT_IDS = {"train": 0, "test": 1}
-EPISODES_META_FILE = "meta/playtable_episodes.json"
-SCENE_META_FILE = "meta/playtable_scene.json"  # how the split was generated: variation, embodiment, ...
 VIDEO_PRESET = 12  # libsvtav1 speed preset (LeRobot's default); 13 saves nothing measurable at 128 px
 # Keyframe interval. With LeRobot's default GOP of 2, SVT-AV1 takes ~1.55 ms CPU per camera frame; with 4,
 # ~1.2 ms (8: ~0.9). A random single-frame read with pyav then costs ~3.7 instead of ~3.2 ms (opening the
@@ -87,7 +89,7 @@ class DemoConfig:
     the same count and seed) evaluates on. A demo from an evaluation chain's start state may not begin
     with two or more of its tasks in order (chains.eval_chain_overlap). 0 chains: nothing excluded."""
     eval_chains_file: str | None = None
-    """Instead, a saved evaluation list (study.rollout.save_chains' JSON) to exclude."""
+    """Instead, a saved evaluation list (chain_files.save_chains' JSON) to exclude."""
     allow_eval_chains: bool = False
     """Keep demos that reproduce an evaluation chain; each episode then records its overlap
     (meta/playtable_episodes.json "eval_overlap") and the generator reports how many overlap."""
@@ -182,7 +184,7 @@ def eval_chain_list(cfg: DemoConfig) -> list:
     from kisa_lerobot.sim.playtable.tasks import task_set
 
     if cfg.eval_chains_file:
-        from kisa_lerobot.study.rollout import load_chains
+        from kisa_lerobot.sim.playtable.chain_files import load_chains
 
         return load_chains(cfg.eval_chains_file)
     if cfg.eval_num_chains <= 0:
@@ -720,13 +722,3 @@ def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[s
         for split, path in paths.items():
             save_dataset_sheet(path, out_png=Path(cfg.output_dir) / f"scene_sheet_{split}.png")
     return paths
-
-
-@command("kisa-playtable-demos")
-def main(cfg: DemoConfig) -> None:
-    for split, path in generate_demos(cfg).items():
-        print(f"{split}: {path}")
-
-
-if __name__ == "__main__":
-    main()

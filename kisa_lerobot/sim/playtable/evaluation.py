@@ -16,7 +16,7 @@ a sub-env whose chain ends immediately starts the next chain (continuous batchin
 stays full until the queue is empty. The sub-envs are `ChainEpisode`-wrapped `PlaytableEnv`s in a
 gymnasium SyncVectorEnv or AsyncVectorEnv (worker processes; 2 on this machine).
 
-CLI: python -m kisa_lerobot.sim.playtable.evaluation --policy=expert --num_chains=100 --num_envs=2
+CLI: python -m kisa_lerobot.commands.playtable_eval --policy=expert --num_chains=100 --num_envs=2
 """
 
 from __future__ import annotations
@@ -267,7 +267,7 @@ def evaluate(
     return summarise(ordered, chain_length, mode, subtask_steps, wall_s=time.time() - t0)
 
 
-# ---------------------------------------------------------------------------------- CLI
+# ------------------------------------------------------- the CLI's config (kisa_lerobot.commands)
 @dataclass
 class EvalConfig:
     policy: str = "expert"  # "expert" (scripted oracle) or "random"
@@ -308,18 +308,3 @@ def run(cfg: EvalConfig) -> EvalResult:
     if cfg.output:
         result.to_json(cfg.output)
     return result
-
-
-def main() -> None:
-    import draccus
-
-    cfg = draccus.parse(EvalConfig)
-    result = run(cfg)
-    print(result.summary())
-    print(
-        f"{result.env_steps} env steps in {result.wall_s:.1f} s ({result.env_steps / max(result.wall_s, 1e-9):.0f}/s)"
-    )
-
-
-if __name__ == "__main__":
-    main()

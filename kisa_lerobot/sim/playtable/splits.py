@@ -84,7 +84,7 @@ def draw_chain(
 
 @dataclass
 class HoldOutConfig:
-    """``python -m kisa_lerobot.sim.playtable.splits``: one training split from existing Playtable
+    """``python -m kisa_lerobot.commands.playtable_holdout``: one training split from existing Playtable
     splits (e.g. the chunks of a learning curve), without the episodes that hold a held-out
     composition, so that demos generated before a composition was held out can still train a model
     tested on it."""
@@ -108,7 +108,7 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
     from lerobot.datasets.dataset_tools import delete_episodes, merge_datasets
 
     from kisa_lerobot.data import open_dataset
-    from kisa_lerobot.sim.playtable.demos import EPISODES_META_FILE, SCENE_META_FILE
+    from kisa_lerobot.sim.playtable.dataset_layout import EPISODES_META_FILE, SCENE_META_FILE
 
     if not cfg.sources:
         raise ValueError("sources is empty; give the splits to merge, e.g. --sources='[a/train,b/train]'.")
@@ -159,17 +159,3 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return {"kept": len(summaries), "dropped": dropped, "output_dir": out}
-
-
-def main() -> None:
-    import draccus
-
-    result = draccus.parse(HoldOutConfig)
-    res = hold_out_compositions(result)
-    print(
-        f"{res['output_dir']}: {res['kept']} episodes kept, {res['dropped']} dropped (held-out compositions)"
-    )
-
-
-if __name__ == "__main__":
-    main()

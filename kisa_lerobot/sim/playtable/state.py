@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kisa_lerobot.data.calvin.vocabulary import BLOCK_COLORS
+
 # scene_obs, 24-d, CALVIN's order.
 SLIDER = 0  # sliding door joint position (m); 0 = door at the left end, larger = further right
 DRAWER = 1  # drawer joint position (m); 0 = closed, larger = more open
@@ -17,7 +19,7 @@ BUTTON = 2  # button joint position (m); larger = pressed deeper
 SWITCH = 3  # switch joint position (m); larger = further up / on side
 LIGHTBULB = 4  # 0.0 or 1.0
 GREEN_LED = 5  # 0.0 or 1.0
-BLOCKS = ("red", "blue", "pink")
+BLOCKS = BLOCK_COLORS
 BLOCK_SLICES = {name: slice(6 + 6 * i, 12 + 6 * i) for i, name in enumerate(BLOCKS)}  # xyz + euler
 SCENE_OBS_DIM = 24
 

@@ -1,9 +1,9 @@
 """``kisa-eval``: Table 1 (KISA vs UVD, KTS, FT-, raw similarity) and the Table-3 ablation, or with
 ``--test_roots`` the zero-shot transfer Table 2 and the horizon plot (Figure 5) over several splits.
 
-    python -m kisa_lerobot.evaluate --train.dataset_root=outputs/playtable_demos/train \\
+    kisa-eval --train.dataset_root=outputs/playtable_demos/train \\
         --test_root=outputs/playtable_demos/test --output_dir=outputs/kisa/eval --seeds='[0,1,2]'
-    python -m kisa_lerobot.evaluate --train.dataset_root=outputs/playtable_demos/train \\
+    kisa-eval --train.dataset_root=outputs/playtable_demos/train \\
         --test_roots='[L1=outputs/l1/test,L2=outputs/l2/test,L3=outputs/l3/test]' --output_dir=outputs/kisa/transfer
 
 Writes table.md, table.csv, results.json, per-seed checkpoints and per-episode plots (see

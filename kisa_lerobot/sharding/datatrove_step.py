@@ -1,6 +1,6 @@
 """The one datatrove ``PipelineStep`` kisa-lerobot needs: call a picklable ``fn(rank, world_size)``.
 
-Kept in its own module so that importing ``kisa_lerobot.sharding`` does not import datatrove (an
+Kept in its own module so that importing ``kisa_lerobot.sharding.jobs`` does not import datatrove (an
 optional dependency), while the step class stays importable by name in every worker process.
 """
 

@@ -1,4 +1,4 @@
-"""``kisa-annotate``: unlabelled LeRobot dataset in, annotated LeRobot dataset out.
+"""A ``kisa-annotate`` job: its flags, the checks that need no model, then the serial or sharded run.
 
     kisa-annotate --checkpoint=outputs/kisa/checkpoint --root=path/to/dataset \\
         --new_root=outputs/annotated [--new_repo_id=user/name --push_to_hub=true] [--episodes='[0,3]']
@@ -22,13 +22,14 @@ keyframes and name the segments; ``--refine=false`` uses KISA's causal confidenc
 
 ``--executor=local --workers=N`` (or ``--executor=slurm --slurm.partition=P``) shards the episodes
 over datatrove (``kisa_lerobot.pipeline.sharded_annotation``); the output is the serial run's.
+The command itself is ``kisa_lerobot.commands.annotate``.
 """
 
 from dataclasses import dataclass
 from pathlib import Path
 
-from kisa_lerobot.cli import ConfigError, OutputExistsError, command
-from kisa_lerobot.sharding import ShardedJobConfig
+from kisa_lerobot.cli import ConfigError, OutputExistsError
+from kisa_lerobot.sharding.jobs import ShardedJobConfig
 
 
 @dataclass
@@ -136,20 +137,3 @@ def run(cfg: AnnotateConfig) -> Path | None:
         episodes=cfg.episodes,
         keep_subtasks=cfg.keep_subtasks,
     )
-
-
-@command("kisa-annotate")
-def main(cfg: AnnotateConfig) -> None:
-    path = run(cfg)
-    if path is None:
-        print(
-            f"SLURM jobs submitted; the annotated dataset appears at {output_paths(cfg)[1]} when the merge ends."
-        )
-        return
-    print(f"annotated dataset: {path}")
-    if cfg.push_to_hub:
-        print(f"pushed as {output_paths(cfg)[0]}")
-
-
-if __name__ == "__main__":
-    main()

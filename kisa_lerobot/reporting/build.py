@@ -1,4 +1,4 @@
-"""``kisa-report``: one self-contained HTML page to review an annotated LeRobot dataset.
+"""The ``kisa-report`` page of an annotated LeRobot dataset: what it gathers and where it writes it.
 
     kisa-report --root=outputs/annotated --output=outputs/annotated_report.html \\
         [--ground_truth_root=outputs/playtable/test] [--episodes='[0,1,2]']
@@ -24,7 +24,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from kisa_lerobot.cli import ConfigError, OutputExistsError, command
+from kisa_lerobot.cli import ConfigError, OutputExistsError
 
 
 @dataclass
@@ -224,12 +224,3 @@ def _provenance(ds) -> str:
     if prov.get("checkpoint_sha256"):
         parts.append(f"checkpoint {str(prov['checkpoint_sha256'])[:12]}")
     return ", ".join(parts)
-
-
-@command("kisa-report")
-def main(cfg: ReportConfig) -> None:
-    print(f"report: {run(cfg)}")
-
-
-if __name__ == "__main__":
-    main()

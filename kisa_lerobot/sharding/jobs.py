@@ -129,7 +129,7 @@ def prepare_work_dir(work_dir: Path, job: dict[str, Any]) -> None:
 
 def _step(fn: Callable, name: str):
     """A datatrove ``PipelineStep`` that calls ``fn(rank, world_size)``."""
-    from kisa_lerobot.datatrove_step import CallStep
+    from kisa_lerobot.sharding.datatrove_step import CallStep
 
     return CallStep(fn, name)
 

@@ -1,6 +1,6 @@
 """``kisa-train``: train KISA's temporal module on a LeRobot dataset with ground-truth annotations.
 
-    python -m kisa_lerobot.train --dataset_root=outputs/playtable_demos/train \\
+    kisa-train --dataset_root=outputs/playtable_demos/train \\
         --output_dir=outputs/kisa/checkpoint --loop.steps=2000 --loop.batch_size=32
 
     accelerate launch --multi_gpu --num_processes=4 $(which kisa-train) ...   # data-parallel (GPUs; gloo on CPU)
