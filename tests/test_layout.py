@@ -125,7 +125,6 @@ def test_only_commands_run_as_main():
     runners = sorted(
         name
         for name, path in _modules().items()
-        if 'if __name__ == "__main__":' in path.read_text(encoding="utf-8")
-        and _layer(name) != "commands"
+        if 'if __name__ == "__main__":' in path.read_text(encoding="utf-8") and _layer(name) != "commands"
     )
     assert runners == ["kisa_lerobot.study.warm_train"]

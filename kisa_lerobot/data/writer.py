@@ -28,12 +28,10 @@ behind.
 from __future__ import annotations
 
 import json
-import logging
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -43,6 +41,7 @@ from tqdm import tqdm
 
 from kisa_lerobot.cli import ConfigError, OutputExistsError, UserError
 from kisa_lerobot.data.annotation import EpisodeAnnotation
+from kisa_lerobot.data.backend_probe import quiet_backend_probe
 from kisa_lerobot.data.columns import (
     ANNOTATION_FEATURES,
     KEYFRAME,
@@ -286,19 +285,6 @@ def _write_annotation_stats(dataset, columns: Mapping[str, np.ndarray]) -> None:
     dataset.meta.stats = stats
 
 
-@contextmanager
-def _quiet_backend_probe() -> Iterator[None]:
-    """``dataset_tools`` reopens the copy without a video backend, which makes LeRobot probe
-    torchcodec and log a long traceback when it cannot load; we decode with PyAV anyway."""
-    logger = logging.getLogger("lerobot.utils.import_utils")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        logger.setLevel(level)
-
-
 def _skills_json(library: SkillLibrary, provenance: dict[str, Any], source) -> dict[str, Any]:
     doc = library.to_dict()
     doc["library_sha256"] = library.sha256()
@@ -370,7 +356,7 @@ def write_annotated_dataset(
     tmp_parent = Path(tempfile.mkdtemp(prefix=f".{output_dir.name}.kisa-tmp-", dir=output_dir.parent))
     try:
         staged = tmp_parent / "dataset"
-        with _quiet_backend_probe():
+        with quiet_backend_probe():
             base = source
             if remove:  # dataset_tools refuses to add a column that exists, even one it is removing
                 base = modify_features(source, remove_features=remove, output_dir=tmp_parent / "stripped")

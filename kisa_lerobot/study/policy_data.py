@@ -48,6 +48,7 @@ def state_only_copy(source_root: str | Path, output_dir: str | Path, repo_id: st
     from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
     from kisa_lerobot.data import open_dataset
+    from kisa_lerobot.data.backend_probe import quiet_backend_probe
 
     source_root, output_dir = Path(source_root), Path(output_dir)
     source = open_dataset(None, root=source_root)
@@ -59,7 +60,8 @@ def state_only_copy(source_root: str | Path, output_dir: str | Path, repo_id: st
     try:
         staged = tmp / "dataset"
         if dropped:
-            modify_features(source, remove_features=dropped, output_dir=staged, repo_id=repo_id)
+            with quiet_backend_probe():  # modify_features reopens the copy without a video backend
+                modify_features(source, remove_features=dropped, output_dir=staged, repo_id=repo_id)
         else:
             shutil.copytree(source_root, staged)
         for name in COPIED_META_FILES:

@@ -212,11 +212,14 @@ def train_runs_warm(
             for run in runs
         ],
     }
+    # pyarrow's bundled jemalloc starts a background thread when it loads, unless told not to: the
+    # server forks its runs, which is only safe from a process with one thread
+    env = {**_env(threads_per_job), "JE_ARROW_MALLOC_CONF": "background_thread:false"}
     proc = subprocess.Popen(
         [sys.executable, "-m", "kisa_lerobot.study.warm_train"],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
-        env=_env(threads_per_job),
+        env=env,
         text=True,
         start_new_session=True,  # its forked children share its process group: one killpg ends all
         cwd=str(Path(__file__).resolve().parents[2]),

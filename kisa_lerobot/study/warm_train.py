@@ -3,7 +3,8 @@
 Why: on a small CPU machine each fresh ``lerobot-train`` process spends tens of seconds importing torch,
 LeRobot, transformers and loading the frozen MiniLM before its first step; the quick study preset
 trains 15 policies, so start-up alone would eat minutes of its budget. Here one server process
-pays that once (no torch computation runs in it, so forking is safe), then forks a child per run
+pays that once (no torch computation runs in it, and nothing it imports starts a thread, so
+forking is safe: ``serve`` refuses to fork otherwise), then forks a child per run
 that calls LeRobot's own ``lerobot_train.main()`` with the run's argv, exactly what the
 ``lerobot-train`` console script does (plugin discovery included). Each child is still a separate
 process with its own seed, logging and accelerate state, and writes its own ``train.log``.
@@ -26,6 +27,11 @@ import time
 
 
 def _preload() -> None:
+    """Import what every run needs without starting a thread: a forked child gets only the thread
+    that forked it, so a lock another thread held at the fork would stay locked in the child."""
+    import tqdm
+
+    tqdm.tqdm.monitor_interval = 0  # no monitor thread for the bars of MiniLM's loading
     import torch
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
@@ -66,9 +72,24 @@ def _child(run: dict) -> None:
     os._exit(code)
 
 
+def _threads() -> int:
+    """This process's OS threads (Linux), the count Python's fork warning reads."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[17])
+    except OSError:
+        return 1
+
+
 def serve() -> None:
     spec = json.loads(sys.stdin.read())
     _preload()
+    if _threads() > 1:
+        raise RuntimeError(
+            f"the warm training server has {_threads()} threads after its imports, so forking runs from it "
+            "is unsafe; start it through policy_training.train_runs_warm (its environment keeps "
+            "pyarrow's jemalloc from starting a thread), or train with policy_training.train_runs."
+        )
     jobs = max(1, int(spec.get("jobs", 1)))
     queue = list(enumerate(spec["runs"]))[::-1]
     active: dict[int, tuple[int, float]] = {}  # pid -> (index, start time)

@@ -9,8 +9,8 @@ import json
 
 import pytest
 
-from kisa_lerobot.commands import annotate, evaluate, train
 from kisa_lerobot.cli import DEBUG_ENV
+from kisa_lerobot.commands import annotate, evaluate, train
 
 
 @pytest.fixture(autouse=True)

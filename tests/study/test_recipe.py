@@ -92,6 +92,16 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
     assert (demo_cfg["eval_num_chains"], demo_cfg["eval_seed"]) == (2, 1000)
 
 
+def test_the_console_shows_the_jobs_own_output_only(study_run):
+    """Every stage of the main job, demos to results: no dependency's traceback (LeRobot's torchcodec
+    probe), no fork-with-threads warning (the warm training server), no encoder chatter per video."""
+    _, proc = study_run
+    console = proc.stdout + proc.stderr
+    assert "[run ] results" in console  # the whole job ran
+    for noise in ("Traceback", "fork()", "Falling back to 'pyav'", "Svt[", "moov atom"):
+        assert noise not in console, (noise, console[-3000:])
+
+
 def test_second_run_skips_every_stage(study_run):
     root, _ = study_run
     before = {d: (d / ".done").stat().st_mtime_ns for d in _stage_dirs(root)}

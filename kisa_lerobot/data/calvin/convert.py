@@ -53,6 +53,7 @@ from kisa_lerobot.data.calvin.raw import (
     read_windows,
     split_dir,
 )
+from kisa_lerobot.data.dataset_io import VIDEO_BACKEND
 from kisa_lerobot.sharding.jobs import (
     ShardedJobConfig,
     ShardingError,
@@ -194,6 +195,7 @@ class WriteShard:
                 root=tmp / "dataset",
                 robot_type="franka_panda",
                 use_videos=True,
+                video_backend=VIDEO_BACKEND,  # decided here, so LeRobot does not probe torchcodec
             )
             bar = tqdm(total=sum(e.length for e in episodes), desc=f"calvin rank {rank}", unit="frame")
             for ep in episodes:
@@ -234,8 +236,9 @@ class MergeShards:
         from lerobot.datasets.dataset_tools import merge_datasets
 
         from kisa_lerobot.data import EpisodeAnnotation, open_dataset, write_annotated_dataset
+        from kisa_lerobot.data.backend_probe import quiet_backend_probe
         from kisa_lerobot.data.calvin.vocabulary import skill_index_of_task, skill_library
-        from kisa_lerobot.data.writer import _quiet_backend_probe, default_provenance
+        from kisa_lerobot.data.writer import default_provenance
 
         episodes = self.shards.episodes()
         chunks = balanced_chunks([e.length for e in episodes], self.world_size)
@@ -252,7 +255,7 @@ class MergeShards:
         ]
         merged_dir = Path(self.shards.work_dir) / "merged"
         shutil.rmtree(merged_dir, ignore_errors=True)
-        with _quiet_backend_probe():  # merge_datasets reopens the copies without a video backend
+        with quiet_backend_probe():  # merge_datasets reopens the copies without a video backend
             merge_datasets(sources, output_repo_id=self.repo_id, output_dir=merged_dir)
         merged = open_dataset(self.repo_id, root=merged_dir)
         lengths = [int(merged.meta.episodes[i]["length"]) for i in range(merged.meta.total_episodes)]

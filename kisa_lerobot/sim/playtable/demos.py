@@ -39,7 +39,9 @@ from kisa_lerobot.sim.playtable.dataset_layout import (
 from kisa_lerobot.sim.playtable.state import ACTION_DIM, ROBOT_OBS_DIM, SCENE_OBS_DIM, SymbolicState
 
 SPLIT_IDS = {"train": 0, "test": 1}
-VIDEO_PRESET = 12  # libsvtav1 speed preset (LeRobot's default); 13 saves nothing measurable at 128 px
+# libsvtav1 speed preset. LeRobot's default is 12, which the SVT-AV1 that PyAV ships maps to 10 (the
+# same bytes) with a warning per video; 10 is what runs.
+VIDEO_PRESET = 10
 # Keyframe interval. With LeRobot's default GOP of 2, SVT-AV1 takes ~1.55 ms CPU per camera frame; with 4,
 # ~1.2 ms (8: ~0.9). A random single-frame read with pyav then costs ~3.7 instead of ~3.2 ms (opening the
 # container dominates it); sequential (streaming) reads are unaffected.
@@ -438,6 +440,8 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu:
     from lerobot.configs.video import RGBEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from kisa_lerobot.data.dataset_io import VIDEO_BACKEND
+
     class DemoDataset(LeRobotDataset):
         @staticmethod
         def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, queue_maxsize, encoder_threads, *_):
@@ -460,6 +464,7 @@ def _write_shard(records: list[EpisodeRecord], cfg: DemoConfig, path: Path, cpu:
             # frames go straight into the encoder (no PNG round trip), encoded once per episode
             rgb_encoder=RGBEncoderConfig(g=VIDEO_GOP, **VIDEO_CODECS[cfg.video_codec]),
             streaming_encoding=True,
+            video_backend=VIDEO_BACKEND,  # decided here, so LeRobot does not probe torchcodec
         )
         clock = _add_cpu(cpu, "dataset create", clock)
         with _no_image_embedding(ds):
@@ -503,7 +508,8 @@ def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str, frozenset]) -
     _EVAL_KEYS[_eval_key(cfg)] = keys  # computed once by the parent
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    os.environ.setdefault("SVT_LOG", "2")  # SVT-AV1: warnings and errors only, not ~25 lines per video
+    # SVT-AV1: errors only; its warnings here are about thread priorities a container may not set
+    os.environ.setdefault("SVT_LOG", "1")
     import lerobot.datasets.lerobot_dataset  # noqa: F401  (imported here so its cost counts as start-up)
     import torch
 
@@ -525,7 +531,12 @@ def _shard_worker(job: tuple[DemoConfig, str, int, list[int], str, frozenset]) -
         env.close()
     cpu["generate (total)"] = time.process_time() - t
     t = time.process_time()
-    _write_shard(records, cfg, Path(path), cpu=cpu)
+    import av
+
+    from kisa_lerobot.data.ffmpeg_log import ffmpeg_log_level
+
+    with ffmpeg_log_level(av.logging.ERROR):  # not an INFO line per muxed video
+        _write_shard(records, cfg, Path(path), cpu=cpu)
     cpu["write (total)"] = time.process_time() - t
     frames = sum(r.length for r in records)
     return {"path": path, "frames": frames, "episodes": len(records), "cpu": cpu}
@@ -564,6 +575,7 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
     from lerobot.datasets.dataset_tools import merge_datasets
 
     from kisa_lerobot.data import EpisodeAnnotation, open_dataset, write_annotated_dataset
+    from kisa_lerobot.data.backend_probe import quiet_backend_probe
     from kisa_lerobot.data.writer import default_provenance
     from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library, task_set
 
@@ -571,7 +583,8 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
     shards = [open_dataset(f"{cfg.repo_id}_{p.name}", root=p) for p in shard_paths]
     merged_dir = work / "merged"
     shutil.rmtree(merged_dir, ignore_errors=True)
-    merge_datasets(shards, output_repo_id=f"{cfg.repo_id}_{split}", output_dir=merged_dir)
+    with quiet_backend_probe():  # merge_datasets reopens the copies without a video backend
+        merge_datasets(shards, output_repo_id=f"{cfg.repo_id}_{split}", output_dir=merged_dir)
     merged = open_dataset(f"{cfg.repo_id}_{split}", root=merged_dir)  # reopened with the pyav backend
     summaries = []
     for p in shard_paths:

@@ -108,6 +108,7 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
     from lerobot.datasets.dataset_tools import delete_episodes, merge_datasets
 
     from kisa_lerobot.data import open_dataset
+    from kisa_lerobot.data.backend_probe import quiet_backend_probe
     from kisa_lerobot.sim.playtable.dataset_layout import EPISODES_META_FILE, SCENE_META_FILE
 
     if not cfg.sources:
@@ -132,7 +133,10 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
             bad = [e["episode_index"] for e in eps if contains_composition(e["tasks"], comps)]
             ds = open_dataset(None, root=src)
             if bad:
-                ds = delete_episodes(ds, bad, output_dir=work / f"source_{i}", repo_id=f"{cfg.repo_id}_{i}")
+                with quiet_backend_probe():  # LeRobot's edits reopen their outputs without a backend
+                    ds = delete_episodes(
+                        ds, bad, output_dir=work / f"source_{i}", repo_id=f"{cfg.repo_id}_{i}"
+                    )
             kept_ds.append(ds)
             summaries += [
                 dict(e, source=str(src.resolve()), source_episode=e["episode_index"])
@@ -140,7 +144,8 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
                 if e["episode_index"] not in bad
             ]
             dropped += len(bad)
-        merge_datasets(kept_ds, output_repo_id=cfg.repo_id, output_dir=work / "merged")
+        with quiet_backend_probe():
+            merge_datasets(kept_ds, output_repo_id=cfg.repo_id, output_dir=work / "merged")
         for k, s in enumerate(summaries):
             s["episode_index"] = k
         merged = work / "merged"
