@@ -16,6 +16,10 @@
    (episodes / (slowest rank's CPU + the merge's CPU), i.e. one core per rank) do not. Compare
    worker counts at the same threads per process (``--threads=1``): on a busy host more threads
    per process cost CPU time of their own.
+4. ``--episode_lengths=2000,20000``: ``kisa-annotate`` end to end on a dataset of ONE episode of each
+   length (synthetic, 128 px video, its own untrained checkpoint sampling 100 frames, as kisa-train's
+   default), each in a fresh process, and prints the command's peak RSS: flat in the length means
+   the episode is never held whole (only the sampled frames are decoded into memory).
 
 Without ``--checkpoint`` a checkpoint with the default sizes and *untrained* weights is built, with
 the offline refiner that kisa-train fits by default (timing does not depend on the weights; the
@@ -29,6 +33,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -121,9 +126,13 @@ def main() -> None:
     p.add_argument("--workers_axis", default="1,2", help="local datatrove workers to time ('' = skip)")
     p.add_argument("--skip_phases", action="store_true", help="skip sections 1 and 2 (phases, RSS)")
     p.add_argument("--child_n", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--episode_lengths", default="", help="one-episode datasets of these lengths (section 4)")
     args = p.parse_args()
     if args.child_n is not None:
         child_stream(args)
+        return
+    if args.episode_lengths:
+        bench_episode_lengths(args)
         return
 
     import torch
@@ -265,3 +274,50 @@ def bench_workers(args, work: Path, n_eps: int, n_frames: int) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def bench_episode_lengths(args) -> None:
+    """Section 4: peak RSS of kisa-annotate (a fresh process) on one-episode datasets of each length."""
+    from kisa_lerobot.data.synthetic import make_synthetic_dataset
+
+    work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_annotate_long_"))
+    print(
+        f"\n== peak RSS of kisa-annotate on one episode of N frames (128 px video, {args.threads} threads) =="
+    )
+    for n in [int(v) for v in args.episode_lengths.split(",") if v]:
+        root = work / f"long_{n}"
+        if not root.exists():
+            t0 = time.perf_counter()
+            make_synthetic_dataset(
+                root,
+                num_episodes=1,
+                segment_lengths=[(n // 2, n - n // 2)],
+                image_size=(128, 128),
+                camera_keys=(args.camera_key,),
+                use_videos=True,
+            )
+            print(f"  (dataset of {n} frames written in {time.perf_counter() - t0:.0f} s)", flush=True)
+        ckpt = work / f"checkpoint_{n}"
+        if not ckpt.exists():
+            make_checkpoint(root, ckpt, args.camera_key, args.image_size)
+        out = work / f"annotated_{n}"
+        if out.exists():
+            shutil.rmtree(out)
+        cmd = [
+            str(Path(sys.executable).parent / "kisa-annotate"),
+            f"--checkpoint={ckpt}",
+            f"--root={root}",
+            f"--new_root={out}",
+            "--device=cpu",
+            f"--torch_threads={args.threads}",
+        ]
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        _, status, usage = os.wait4(proc.pid, 0)
+        if os.waitstatus_to_exitcode(status) != 0:
+            raise SystemExit(f"kisa-annotate failed on {root}: {proc.stderr.read()[-2000:]}")
+        print(
+            f"  {n:6d} frames: peak RSS {usage.ru_maxrss / 1024:7.0f} MB, {time.perf_counter() - t0:6.1f} s",
+            flush=True,
+        )
+    print(f"work dir: {work}")

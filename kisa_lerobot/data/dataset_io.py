@@ -31,6 +31,21 @@ class DatasetNotFoundError(UserError, FileNotFoundError):
     """Neither a local dataset root nor a usable repo id was given."""
 
 
+class VideoDecodeError(UserError, RuntimeError):
+    """An episode's video is truncated, corrupt, or holds fewer frames than the episode."""
+
+
+class MissingVideoError(UserError, FileNotFoundError):
+    """An episode has no video for a camera the dataset declares."""
+
+
+class StorageFormatError(UserError, ValueError):
+    """The dataset is stored in a format other than LeRobot's default parquet + mp4 layout."""
+
+
+DEFAULT_STORAGE_FORMAT = "lerobot"  # LeRobot's name for its parquet layout (an absent key means it too)
+
+
 @dataclass
 class EpisodeData:
     """Everything an annotator needs from one episode, as numpy arrays.
@@ -59,7 +74,21 @@ def read_local_info(root: str | Path) -> dict:
             f"{Path(root)} is not a LeRobot dataset (no meta/info.json); pass the folder that contains "
             "meta/, data/ and videos/, or a hub repo id without root."
         )
-    return json.loads(path.read_text(encoding="utf-8"))
+    info = json.loads(path.read_text(encoding="utf-8"))
+    check_storage_format(info, path)
+    return info
+
+
+def check_storage_format(info: dict, where: str | Path) -> None:
+    """Refuse a dataset whose ``info.json`` names another storage format (LeRobot 0.7's optional
+    ``"lance"`` tables): our readers glob ``data/*/*.parquet``, which such a dataset does not have,
+    and LeRobot 0.6 would silently drop the key and misread it."""
+    fmt = info.get("storage_format")
+    if fmt not in (None, DEFAULT_STORAGE_FORMAT):
+        raise StorageFormatError(
+            f"{where} declares storage_format {fmt!r}; kisa-lerobot reads LeRobot's default parquet layout "
+            f"only (storage_format {DEFAULT_STORAGE_FORMAT!r}): export the dataset to that layout and pass the copy."
+        )
 
 
 def local_camera_keys(root: str | Path) -> list[str]:
@@ -86,7 +115,10 @@ def open_dataset(repo_id: str | None = None, root: str | Path | None = None, **k
             repo_id = f"local/{root.name}"
     elif repo_id is None:
         raise DatasetNotFoundError("Give a hub repo_id, a local root, or both.")
-    return LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND, **kw)
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=VIDEO_BACKEND, **kw)
+    if root is None:  # downloaded from the hub: its info.json is only on disk now
+        read_local_info(dataset.root)
+    return dataset
 
 
 def camera_keys(dataset) -> list[str]:
@@ -128,17 +160,142 @@ def _resize(frames: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return rearrange(y, "t c h w -> t h w c").numpy()
 
 
-def _decode_video_episode(dataset, ep_idx: int, camera_key: str, timestamps: np.ndarray) -> np.ndarray:
-    """All frames of one episode from its (possibly shared) video file, one seek + one decoding pass."""
-    from einops import rearrange
-    from lerobot.datasets.video_utils import decode_video_frames_pyav
-
+def _video_of(dataset, ep_idx: int, camera_key: str) -> tuple[Path, float]:
+    """(video file, the episode's start in it) of one camera, or ``MissingVideoError``."""
     ep = dataset.meta.episodes[ep_idx]
-    from_ts = float(ep[f"videos/{camera_key}/from_timestamp"])
-    path = dataset.root / dataset.meta.get_video_file_path(ep_idx, camera_key)
+    from_ts = ep.get(f"videos/{camera_key}/from_timestamp")
+    try:
+        path = dataset.root / dataset.meta.get_video_file_path(ep_idx, camera_key)
+        missing = from_ts is None or not np.isfinite(float(from_ts)) or not path.is_file()
+    except (KeyError, TypeError, ValueError):
+        missing, path = True, None
+    if missing:
+        raise MissingVideoError(
+            f"Episode {ep_idx} of {dataset.repo_id} has no {camera_key!r} video"
+            + (f" ({path} is missing)" if path is not None and not path.is_file() else " in meta/episodes")
+            + "; pass --episodes without it, or a camera every episode has (--camera_key)."
+        )
+    return path, float(from_ts)
+
+
+def iter_video_frames(path: Path, query: list[float], tolerance_s: float, what: str) -> Iterator[np.ndarray]:
+    """The frame nearest each query timestamp (ascending, seconds), in one seek and one decoding pass.
+
+    Only the frames asked for are kept, so a long episode costs one frame of memory, not the whole
+    episode (LeRobot's decoder keeps every decoded frame and compares every query with every frame).
+    The choice is LeRobot's: the nearest frame, the earlier one on a tie, within ``tolerance_s``. A
+    file that ends early or does not decode is a ``VideoDecodeError`` naming ``what`` and the file."""
+    import av
+
+    if not query:
+        return
+    from kisa_lerobot.data.ffmpeg_log import ffmpeg_log_level
+
+    fix = "re-encode or restore that file, or leave the episode out with --episodes"
+    prev: tuple[float, np.ndarray] | None = None
+    q = 0
+    try:
+        # a damaged file is reported once, below, not by FFmpeg's decoder packet by packet
+        with ffmpeg_log_level(av.logging.FATAL), av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            container.seek(
+                round(query[0] / stream.time_base) - 1, backward=True, any_frame=False, stream=stream
+            )
+            for frame in container.decode(stream):
+                if frame.pts is None:
+                    continue
+                ts = float(frame.pts * stream.time_base)
+                image = None
+                while q < len(query) and ts >= query[q]:
+                    if prev is not None and abs(prev[0] - query[q]) <= abs(ts - query[q]):
+                        chosen_ts, chosen = prev
+                    else:
+                        if image is None:
+                            image = frame.to_ndarray(format="rgb24")
+                        chosen_ts, chosen = ts, image
+                    if abs(chosen_ts - query[q]) > tolerance_s:
+                        raise VideoDecodeError(
+                            f"{what}: no frame of {path} near t={query[q]:.4f} s (nearest {chosen_ts:.4f} s); {fix}."
+                        )
+                    yield chosen
+                    q += 1
+                if q == len(query):
+                    return
+                prev = (ts, image if image is not None else frame.to_ndarray(format="rgb24"))
+    except (av.error.FFmpegError, OSError) as e:
+        raise VideoDecodeError(f"{what}: {path} does not decode ({e}); {fix}.") from None
+    while q < len(query):  # past the last decoded frame
+        if prev is None or abs(prev[0] - query[q]) > tolerance_s:
+            end = "no frame" if prev is None else f"frames up to t={prev[0]:.4f} s"
+            raise VideoDecodeError(
+                f"{what}: {path} holds {end}, the episode needs t={query[q]:.4f} s (the file is truncated "
+                f"or shorter than the episode); {fix}."
+            )
+        yield prev[1]
+        q += 1
+
+
+def check_episode_videos(dataset, camera_key: str, episodes: list[int]) -> None:
+    """``MissingVideoError`` naming every episode of ``episodes`` without a video for the camera(s) of
+    ``camera_key`` (several joined with '+'), before anything is decoded."""
+    for cam in str(camera_key).split("+"):
+        if dataset.meta.features.get(cam, {}).get("dtype") != "video":
+            continue
+        lacking = []
+        for e in episodes:
+            try:
+                _video_of(dataset, int(e), cam)
+            except MissingVideoError:
+                lacking.append(int(e))
+        if lacking:
+            have = [int(e) for e in episodes if int(e) not in set(lacking)]
+            raise MissingVideoError(
+                f"Episodes {lacking[:20]} of {dataset.repo_id} have no {cam!r} video; annotate the others "
+                f"(--episodes='[{','.join(map(str, have))}]') or pass a camera every episode "
+                "has (--camera_key)."
+            )
+
+
+def _video_frames(dataset, ep_idx: int, camera_key: str, timestamps: np.ndarray) -> Iterator[np.ndarray]:
+    path, from_ts = _video_of(dataset, ep_idx, camera_key)
     query = [from_ts + float(t) for t in timestamps]
-    frames = decode_video_frames_pyav(path, query, dataset.tolerance_s, return_uint8=True)
-    return rearrange(frames.numpy(), "t c h w -> t h w c")
+    what = f"episode {ep_idx} of {dataset.repo_id}, camera {camera_key!r}"
+    return iter_video_frames(path, query, dataset.tolerance_s, what)
+
+
+def _decode_video_episode(dataset, ep_idx: int, camera_key: str, timestamps: np.ndarray) -> np.ndarray:
+    """The frames at ``timestamps`` of one episode from its (possibly shared) video file."""
+    return np.stack(list(_video_frames(dataset, ep_idx, camera_key, timestamps)))
+
+
+def episode_timestamps(dataset, ep_idx: int) -> np.ndarray:
+    """float32 [T]: the stored timestamps of one episode's frames."""
+    ep = dataset.meta.episodes[int(ep_idx)]
+    rows = _relative_rows(dataset, int(ep["dataset_from_index"]), int(ep["dataset_to_index"]))
+    column = dataset.hf_dataset.select_columns(["timestamp"]).with_format("numpy")
+    return np.asarray(column[rows[0] : rows[0] + len(rows)]["timestamp"], dtype=np.float32)
+
+
+def iter_frame_chunks(
+    dataset, ep_idx: int, camera_key: str, frame_indices: np.ndarray, chunk: int
+) -> Iterator[np.ndarray]:
+    """uint8 [<= chunk, H, W, 3] arrays of one camera's frames ``frame_indices`` (within the episode,
+    ascending), in order: what an encoder streams through so memory does not grow with the episode."""
+    _check_camera(dataset, camera_key)
+    frame_indices = np.asarray(frame_indices, dtype=np.int64)
+    if dataset.meta.features[camera_key]["dtype"] == "image":
+        for lo in range(0, len(frame_indices), chunk):
+            yield frames_at(dataset, ep_idx, camera_key, frame_indices[lo : lo + chunk])
+        return
+    stamps = episode_timestamps(dataset, ep_idx)[frame_indices]
+    buf: list[np.ndarray] = []
+    for frame in _video_frames(dataset, ep_idx, camera_key, stamps):
+        buf.append(frame)
+        if len(buf) == chunk:
+            yield np.stack(buf)
+            buf = []
+    if buf:
+        yield np.stack(buf)
 
 
 def _image_episode(column) -> np.ndarray:

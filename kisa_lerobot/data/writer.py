@@ -280,7 +280,8 @@ def _write_annotation_stats(dataset, columns: Mapping[str, np.ndarray]) -> None:
         lo, hi = int(e["dataset_from_index"]), int(e["dataset_to_index"])
         per_episode.append(compute_episode_stats({k: v[lo:hi] for k, v in columns.items()}, features))
     stats = dict(dataset.meta.stats or {})
-    stats.update(aggregate_stats(per_episode))
+    aggregated = aggregate_stats(per_episode)  # keyed in a set's order, which differs between processes
+    stats.update({name: aggregated[name] for name in columns})
     write_stats(stats, dataset.root)
     dataset.meta.stats = stats
 

@@ -1,7 +1,7 @@
 """Frame embeddings of a dataset's episodes, streamed one episode at a time through the cache.
 
-Memory stays flat in the number of episodes: each episode is decoded, encoded, cached and
-yielded before the next one is touched. Episodes already in the cache are not decoded at all
+Memory stays flat in the number of episodes and in their length: each episode's sampled frames are
+decoded and encoded a few batches at a time, cached and yielded before the next episode is touched. Episodes already in the cache are not decoded at all
 (their length comes from the dataset's metadata), so a second pass costs only file reads.
 
 Several cameras can be watched at once: ``camera_key`` may join feature keys with ``+``
@@ -86,7 +86,7 @@ def _embed_camera(
     batch_size: int,
     progress: bool,
 ) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
-    from kisa_lerobot.data.dataset_io import camera_keys, iter_episodes
+    from kisa_lerobot.data.dataset_io import camera_keys, iter_frame_chunks
 
     sampling = sampling or FrameSampling()
     cams = camera_keys(dataset)
@@ -114,8 +114,6 @@ def _embed_camera(
 
     # only existence is checked up front; hits are read one at a time so memory stays flat
     in_cache = {e: cache is not None and cache.path(key(e)).is_file() for e in wanted}
-    misses = [e for e in wanted if not in_cache[e]]
-    decoded = iter_episodes(dataset, camera_key, None, misses) if misses else iter([])
 
     bar = tqdm(wanted, desc=f"Embedding {camera_key}", unit="ep", disable=not progress, leave=False)
     for e in bar:
@@ -131,15 +129,11 @@ def _embed_camera(
                 )
             yield e, indices, hit["embeddings"]
             continue
-        ep = next(decoded)
-        if ep.episode_index != e or ep.frames is None:
-            raise RuntimeError(f"dataset reader returned episode {ep.episode_index}, expected {e}")
-        if ep.frames.shape[0] != indices[-1] + 1:
-            raise ValueError(
-                f"episode {e}: decoded {ep.frames.shape[0]} frames but metadata says {indices[-1] + 1}"
-            )
         try:
-            emb = vision_encoder.encode_frames(ep.frames[indices], batch_size=batch_size)
+            # only the sampled frames are decoded into memory, a few batches at a time (whole batches,
+            # so the encoder sees the batches it would see for the episode at once)
+            chunks = iter_frame_chunks(dataset, e, camera_key, indices, chunk=4 * batch_size)
+            emb = torch.cat([vision_encoder.encode_frames(c, batch_size=batch_size) for c in chunks])
         except NonFiniteEmbeddingError as err:
             raise NonFiniteEmbeddingError(f"episode {e} of {dataset.meta.repo_id}: {err}") from None
         if cache is not None:

@@ -97,6 +97,13 @@ def run(cfg: AnnotateConfig) -> Path | None:
         raise ConfigError("--episodes is empty; list the episodes to annotate, or leave it out for all.")
     cfg.check()  # the sharding flags
     new_repo_id, output_dir = output_paths(cfg)
+    from kisa_lerobot.data.output_lock import exclusive_output
+
+    with exclusive_output(output_dir):  # a second run for the same --new_root refuses (SLURM: submission)
+        return _run_locked(cfg, new_repo_id, output_dir)
+
+
+def _run_locked(cfg: AnnotateConfig, new_repo_id: str, output_dir: Path) -> Path | None:
     if output_dir.exists() and not cfg.overwrite:
         raise OutputExistsError(
             f"{output_dir} already exists; choose another --new_root or pass --overwrite=true to replace it."

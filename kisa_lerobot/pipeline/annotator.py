@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from kisa_lerobot.cli import ConfigError, OutputExistsError, UserError
 from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment
-from kisa_lerobot.data.dataset_io import episode_task
+from kisa_lerobot.data.dataset_io import check_episode_videos, episode_task
 from kisa_lerobot.data.skill_library import SkillLibrary
 from kisa_lerobot.encoders.base import NonFiniteEmbeddingError
 from kisa_lerobot.encoders.embed import split_camera_key
@@ -328,6 +328,7 @@ class KisaAnnotator:
         skills. Returns the task strings (empty without ``align_to_task``)."""
         check_camera(dataset, camera_key)
         self._check_camera_count(camera_key)
+        check_episode_videos(dataset, camera_key, episodes)
         for e in episodes:  # checked up front: nothing is decoded for a dataset that will fail
             n = int(dataset.meta.episodes[e]["length"])
             if n == 0:
@@ -388,30 +389,32 @@ class KisaAnnotator:
             dataset, encoder, camera_key, self.checkpoint.sampling, cache, episodes=wanted, progress=False
         )
         bar = tqdm(total=len(wanted), desc="kisa-annotate", unit="ep", disable=not progress)
-        while True:
-            enc_before = times["encoder"]
-            t0 = time.perf_counter()
-            try:
-                ep_idx, indices, emb = next(stream)
-            except StopIteration:
-                break
-            times.add("decode", time.perf_counter() - t0 - (times["encoder"] - enc_before))
-            t1 = time.perf_counter()
-            length = int(dataset.meta.episodes[int(ep_idx)]["length"])
-            if states:
-                emb = torch.cat([emb, torch.from_numpy(states[int(ep_idx)][indices])], dim=-1)
-            result = self.annotate_embeddings(
-                emb,
-                indices,
-                length,
-                episode=f"Episode {ep_idx} of {dataset.repo_id}",
-                task=tasks.get(int(ep_idx)),
-                task_separator=task_separator,
-            )
-            times.add("temporal_peaks", time.perf_counter() - t1)
-            bar.update()
-            yield int(ep_idx), result
-        bar.close()
+        try:
+            while True:
+                enc_before = times["encoder"]
+                t0 = time.perf_counter()
+                try:
+                    ep_idx, indices, emb = next(stream)
+                except StopIteration:
+                    break
+                times.add("decode", time.perf_counter() - t0 - (times["encoder"] - enc_before))
+                t1 = time.perf_counter()
+                length = int(dataset.meta.episodes[int(ep_idx)]["length"])
+                if states:
+                    emb = torch.cat([emb, torch.from_numpy(states[int(ep_idx)][indices])], dim=-1)
+                result = self.annotate_embeddings(
+                    emb,
+                    indices,
+                    length,
+                    episode=f"Episode {ep_idx} of {dataset.repo_id}",
+                    task=tasks.get(int(ep_idx)),
+                    task_separator=task_separator,
+                )
+                times.add("temporal_peaks", time.perf_counter() - t1)
+                bar.update()
+                yield int(ep_idx), result
+        finally:
+            bar.close()  # on an error too, so the error does not share the bar's line
 
     def annotate_dataset(
         self,

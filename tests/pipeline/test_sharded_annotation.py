@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -43,6 +46,52 @@ def test_two_local_workers_write_the_serial_runs_bytes(serial, trained, labelled
     assert files.keys() == _files(serial).keys() and any(k.startswith("data/") for k in files)
     assert files == _files(serial)  # data files and meta, byte for byte
     assert not (tmp_path / ".out.kisa-work").exists()  # shards and logs go once the output is written
+
+
+SET_ORDER = (
+    "import json; print(json.dumps(list({k for s in [dict.fromkeys(['keyframe', 'skill_index', "
+    "'skill_confidence'])] for k in s})))"
+)
+
+
+def _set_order(seed: int | None) -> list[str]:
+    """The order a set of the three annotation columns iterates in, in a process with this string
+    hash seed (None: the one this process has), built as LeRobot's ``aggregate_stats`` builds its keys."""
+    if seed is None:
+        return list({k for s in [dict.fromkeys(["keyframe", "skill_index", "skill_confidence"])] for k in s})
+    env = {**os.environ, "PYTHONHASHSEED": str(seed)}
+    out = subprocess.run(
+        [sys.executable, "-c", SET_ORDER], env=env, capture_output=True, text=True, check=True
+    )
+    return json.loads(out.stdout)
+
+
+def test_a_sharded_run_in_a_process_of_another_hash_seed_writes_the_same_stats_bytes(
+    serial, trained, labelled, tmp_path
+):
+    """meta/stats.json used to take its annotation keys in a set's order, which a string hash seed
+    (random per process) decides: a run of the CLI next to the serial one reordered them."""
+    seed = next(s for s in range(100) if _set_order(s) != _set_order(None))
+    cfg = _config(trained, labelled, tmp_path / "out", executor="local", workers=2, start_method="fork")
+    argv = [
+        f"--checkpoint={cfg.checkpoint}",
+        f"--root={cfg.root}",
+        f"--new_root={cfg.new_root}",
+        "--device=cpu",
+        "--torch_threads=1",
+        "--executor=local",
+        "--workers=2",
+        "--start_method=fork",
+    ]
+    env = {**os.environ, "PYTHONHASHSEED": str(seed)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "kisa_lerobot.commands.annotate", *argv],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert _files(tmp_path / "out") == _files(serial)
 
 
 def _run_as_group_leader(cfg: AnnotateConfig) -> None:

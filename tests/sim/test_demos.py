@@ -265,3 +265,22 @@ def test_variation_embodiment_and_held_out_compositions_are_recorded(tmp_path):
         generate_demos(small_config(tmp_path / "bad", variation="glitter"))
     with pytest.raises(ValueError, match="composition set"):
         generate_demos(small_config(tmp_path / "bad", compositions="l9"))
+
+
+def test_an_expert_whose_precondition_the_scene_breaks_redraws_the_episode():
+    """Test episode 17 of seed 9000003 with the arm: its seventh task, stack_block, finds no block
+    alone on the table (the symbolic chain allowed it, the physics before left the blocks otherwise);
+    `kisa-playtable-demos --test_episodes=40 --embodiment=arm --seed=9000003` used to die on it."""
+    from kisa_lerobot.sim.playtable.demos import DemoFailedError, episode_seed, generate_episode
+    from kisa_lerobot.sim.playtable.env import PlaytableEnv
+
+    cfg = DemoConfig(seed=9000003, embodiment="arm", static_size=32, gripper_camera=False)
+    env = PlaytableEnv(static_size=32, gripper_camera=False, embodiment="arm")
+    try:
+        with pytest.raises(DemoFailedError, match="stack_block: no block rests alone on the table"):
+            generate_episode(env, episode_seed(cfg.seed, "test", 17, 0), cfg)
+        record = generate_with_retries(env, cfg, "test", 17)  # the next attempt's chain
+    finally:
+        env.close()
+    assert record.seed != episode_seed(cfg.seed, "test", 17, 0)
+    assert len(record.keyframes) == len(record.tasks) >= cfg.min_tasks

@@ -240,7 +240,7 @@ def draw_demo_chain(rng: np.random.Generator, cfg: DemoConfig) -> tuple[Symbolic
 def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
     """Run the experts through one sampled chain; raise DemoFailedError if any subtask fails.
     With `env.unwrapped.stage_cpu` set to a dict, the CPU time of each stage accumulates there."""
-    from kisa_lerobot.sim.playtable.experts import make_expert
+    from kisa_lerobot.sim.playtable.experts import PreconditionError, make_expert
     from kisa_lerobot.sim.playtable.tasks import draw_instructions
 
     rng = np.random.default_rng(seed)
@@ -269,7 +269,10 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
         expert = make_expert(task, rng, cfg.perturb_actions)
         for _ in range(cfg.max_steps_per_task):
             t = time.process_time() if cpu is not None else 0.0
-            action = expert.act(base)
+            try:
+                action = expert.act(base)
+            except PreconditionError as e:
+                raise DemoFailedError(f"subtask {k} of {tasks}: {e}") from None
             t = _add_cpu(cpu, "expert", t)
             record(obs, expert.label)
             _add_cpu(cpu, "record", t)

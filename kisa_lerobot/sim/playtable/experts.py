@@ -92,6 +92,13 @@ def near_mod_pi(yaw_now: float, goal: float) -> float:
     return yaw_now + d
 
 
+class PreconditionError(RuntimeError):
+    """The scene does not hold what the expert's plan starts from (a block alone on the table to
+    stack on, a stack to take apart). The chain sampler reasons on symbolic places, while the physics
+    of the tasks before may leave the blocks otherwise (one leaning on another, one knocked off), so a
+    demo meeting this is redrawn like any other failed attempt."""
+
+
 class Expert:
     """A scripted demonstrator for one task; call `act(env)` every step until `done`."""
 
@@ -448,7 +455,7 @@ class Expert:
         c = env.block_contacts()
         cands = [k for k in BLOCKS if c[k] - {GRIPPER} == {"table"} and k not in exclude]
         if not cands:
-            raise RuntimeError(f"{self.task}: no block is held and none rests alone on the table.")
+            raise PreconditionError(f"{self.task}: no block is held and none rests alone on the table.")
         color = cands[int(self.rng.integers(len(cands)))]
         out = self._grasp_top(env, color)
         out.append(self._lift(0.1))
@@ -544,7 +551,7 @@ class Expert:
         c = env.block_contacts()
         others = [k for k in BLOCKS if k != color and c[k] - {GRIPPER} == {"table"}]
         if not others:
-            raise RuntimeError("stack_block: no block rests alone on the table to stack on.")
+            raise PreconditionError("stack_block: no block rests alone on the table to stack on.")
         base = others[int(self.rng.integers(len(others)))]
         hb = env.block_geoms[base].half
         zr = 2 * hb + GRASP_CLEAR + 0.008
@@ -571,7 +578,7 @@ class Expert:
                 dz = pt[2] - pb[2]
                 if np.hypot(*(pt[:2] - pb[:2])) < 0.045 and 0.03 < dz < 0.075:
                     return top, bot
-        raise RuntimeError("unstack_block: no block rests on another block.")
+        raise PreconditionError("unstack_block: no block rests on another block.")
 
     def _plan_unstack(self, env):
         """Grasp the top block, slide it until its centre is just inside the bottom block's edge, let
@@ -634,7 +641,7 @@ class Expert:
         c = env.block_contacts()
         cands = [k for k in BLOCKS if c[k] - {GRIPPER} == {"table"}]
         if not cands:
-            raise RuntimeError("push_into_drawer: no block rests alone on the table.")
+            raise PreconditionError("push_into_drawer: no block rests alone on the table.")
         inside = [k for k in cands if abs(block_pos(env, k)[0]) < 0.16] or cands
         color = min(inside, key=lambda k: block_pos(env, k)[1])
         b = block_pos(env, color)
