@@ -272,10 +272,6 @@ def bench_workers(args, work: Path, n_eps: int, n_frames: int) -> None:
         )
 
 
-if __name__ == "__main__":
-    main()
-
-
 def bench_episode_lengths(args) -> None:
     """Section 4: peak RSS of kisa-annotate (a fresh process) on one-episode datasets of each length."""
     from kisa_lerobot.data.synthetic import make_synthetic_dataset
@@ -286,16 +282,19 @@ def bench_episode_lengths(args) -> None:
     )
     for n in [int(v) for v in args.episode_lengths.split(",") if v]:
         root = work / f"long_{n}"
-        if not root.exists():
+        if not root.exists():  # the labelled copy: make_checkpoint reads its skill library
+            from kisa_lerobot.data import write_annotated_dataset
+
             t0 = time.perf_counter()
-            make_synthetic_dataset(
-                root,
+            source, truth, library = make_synthetic_dataset(
+                work / f"long_{n}_source",
                 num_episodes=1,
                 segment_lengths=[(n // 2, n - n // 2)],
                 image_size=(128, 128),
                 camera_keys=(args.camera_key,),
                 use_videos=True,
             )
+            write_annotated_dataset(source, truth, library, root)
             print(f"  (dataset of {n} frames written in {time.perf_counter() - t0:.0f} s)", flush=True)
         ckpt = work / f"checkpoint_{n}"
         if not ckpt.exists():
@@ -321,3 +320,7 @@ def bench_episode_lengths(args) -> None:
             flush=True,
         )
     print(f"work dir: {work}")
+
+
+if __name__ == "__main__":
+    main()

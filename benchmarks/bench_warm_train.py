@@ -21,6 +21,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from kisa_lerobot.study.policy_training import PolicyRun, lerobot_train_executable
+
 
 @dataclass
 class ReplayedRun:
@@ -31,17 +33,10 @@ class ReplayedRun:
     argv: list[str]
     output_dir: Path
 
-    @property
-    def pretrained_dir(self) -> Path:
-        return self.output_dir / "checkpoints" / "last" / "pretrained_model"
-
-    @property
-    def log_path(self) -> Path:
-        return self.output_dir.parent / "train.log"
+    pretrained_dir = PolicyRun.pretrained_dir  # where the study's own runs put them
+    log_path = PolicyRun.log_path
 
     def command(self) -> list[str]:
-        from kisa_lerobot.study.policy_training import lerobot_train_executable
-
         return [lerobot_train_executable(), *self.argv]
 
 

@@ -96,6 +96,30 @@ def test_converted_split_has_calvin_features_and_the_windows_as_subtasks(convert
         (24,),
         (7,),
     ]
+    # every dimension named in CALVIN's words (robot_obs, scene_obs, rel_actions), Playtable's included
+    from kisa_lerobot.sim.playtable.state import SCENE_OBS_NAMES
+
+    names = {k: feats[k]["names"] for k in ("observation.state", "observation.environment_state", "action")}
+    assert names["observation.state"][:7] == [
+        "tcp_x",
+        "tcp_y",
+        "tcp_z",
+        "tcp_roll",
+        "tcp_pitch",
+        "tcp_yaw",
+        "gripper_opening_width",
+    ]
+    assert names["observation.state"][7:] == [*(f"arm_joint_{i}" for i in range(1, 8)), "gripper_action"]
+    assert names["observation.environment_state"] == list(SCENE_OBS_NAMES)
+    assert names["action"] == [
+        "d_tcp_x",
+        "d_tcp_y",
+        "d_tcp_z",
+        "d_tcp_roll",
+        "d_tcp_pitch",
+        "d_tcp_yaw",
+        "gripper",
+    ]
     library = read_skill_library(converted)
     assert library == skill_library()  # the library Playtable's demos carry: checkpoints are interchangeable
 

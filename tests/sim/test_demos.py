@@ -109,6 +109,17 @@ def test_generated_dataset_loads_and_ground_truth_round_trips(tmp_path, monkeypa
     assert item[demos.STATIC_KEY].shape == (3, 48, 48)
     for key in ("observation.state", "observation.environment_state", "action", "skill_index", "keyframe"):
         assert key in item
+    from kisa_lerobot.sim.playtable.state import ACTION_NAMES, ROBOT_OBS_NAMES, SCENE_OBS_NAMES
+
+    for key, names in (
+        ("observation.state", ROBOT_OBS_NAMES),
+        ("observation.environment_state", SCENE_OBS_NAMES),
+        ("action", ACTION_NAMES),
+    ):  # every dimension named, in both splits (the oracle's annotation keeps them)
+        assert ds.meta.features[key]["names"] == list(names), key
+        assert LeRobotDataset("local/t", root=paths["test"], video_backend="pyav").meta.features[key][
+            "names"
+        ] == list(names)
     summaries = json.loads((paths["train"] / demos.EPISODES_META_FILE).read_text())
     ann = read_annotations(ds)
     assert read_skill_library(paths["train"]) == skill_library()

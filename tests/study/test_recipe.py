@@ -66,6 +66,10 @@ def test_recipe_produces_table_plot_and_records_every_stage(study_run):
             "features"
         ]
         assert "skill_index" in features and "language_persistent" not in features, variant
+        # the demos' dimension names survive every copy (annotation, the state-only training copy)
+        assert features["observation.state"]["names"][:3] == ["tcp_x", "tcp_y", "tcp_z"], variant
+        assert len(features["observation.environment_state"]["names"]) == 24, variant
+        assert features["action"]["names"][-1] == "gripper", variant
     skills = json.loads((root / "policy_data/kisa/data/meta/skills.json").read_text())
     assert "kisa" in json.dumps(skills)  # provenance of the KISA-annotated copy
     # the presets align both annotators to each demo's chain instruction: its skills, in its order

@@ -53,6 +53,7 @@ from kisa_lerobot.data.calvin.raw import (
     read_windows,
     split_dir,
 )
+from kisa_lerobot.data.calvin.vocabulary import ACTION_NAMES, ROBOT_OBS_NAMES, SCENE_OBS_NAMES
 from kisa_lerobot.data.dataset_io import VIDEO_BACKEND
 from kisa_lerobot.sharding.jobs import (
     ShardedJobConfig,
@@ -67,20 +68,6 @@ CALVIN_FPS = 30
 STATIC_KEY = "observation.images.static"
 GRIPPER_KEY = "observation.images.gripper"
 EPISODES_META_FILE = "calvin_episodes.json"  # under meta/
-ROBOT_OBS_NAMES = [
-    *("tcp_x", "tcp_y", "tcp_z", "tcp_euler_x", "tcp_euler_y", "tcp_euler_z", "gripper_width"),
-    *(f"arm_joint_{i}" for i in range(1, 8)),
-    "gripper_action",
-]
-SCENE_OBS_NAMES = [
-    *("sliding_door", "drawer", "button", "switch", "lightbulb", "green_light"),
-    *(
-        f"{c}_block_{a}"
-        for c in ("red", "blue", "pink")
-        for a in ("x", "y", "z", "euler_x", "euler_y", "euler_z")
-    ),
-]
-ACTION_NAMES = ["dx", "dy", "dz", "deuler_x", "deuler_y", "deuler_z", "gripper_action"]
 
 
 @dataclass
@@ -103,9 +90,9 @@ class ConvertCalvinConfig(ShardedJobConfig):
 def calvin_features(gripper_camera: bool = True) -> dict:
     features = {
         STATIC_KEY: {"dtype": "video", "shape": (200, 200, 3), "names": ["height", "width", "channels"]},
-        "observation.state": {"dtype": "float32", "shape": (15,), "names": ROBOT_OBS_NAMES},
-        "observation.environment_state": {"dtype": "float32", "shape": (24,), "names": SCENE_OBS_NAMES},
-        "action": {"dtype": "float32", "shape": (7,), "names": ACTION_NAMES},
+        "observation.state": {"dtype": "float32", "shape": (15,), "names": list(ROBOT_OBS_NAMES)},
+        "observation.environment_state": {"dtype": "float32", "shape": (24,), "names": list(SCENE_OBS_NAMES)},
+        "action": {"dtype": "float32", "shape": (7,), "names": list(ACTION_NAMES)},
     }
     if gripper_camera:
         features[GRIPPER_KEY] = {
@@ -233,11 +220,13 @@ class MergeShards:
     overwrite: bool
 
     def __call__(self, rank: int = 0, world_size: int = 1) -> None:
+        import av
         from lerobot.datasets.dataset_tools import merge_datasets
 
         from kisa_lerobot.data import EpisodeAnnotation, open_dataset, write_annotated_dataset
         from kisa_lerobot.data.backend_probe import quiet_backend_probe
         from kisa_lerobot.data.calvin.vocabulary import skill_index_of_task, skill_library
+        from kisa_lerobot.data.ffmpeg_log import ffmpeg_log_level
         from kisa_lerobot.data.writer import default_provenance
 
         episodes = self.shards.episodes()
@@ -255,7 +244,8 @@ class MergeShards:
         ]
         merged_dir = Path(self.shards.work_dir) / "merged"
         shutil.rmtree(merged_dir, ignore_errors=True)
-        with quiet_backend_probe():  # merge_datasets reopens the copies without a video backend
+        # merge_datasets reopens the copies without a video backend, and concatenates their videos
+        with quiet_backend_probe(), ffmpeg_log_level(av.logging.ERROR):
             merge_datasets(sources, output_repo_id=self.repo_id, output_dir=merged_dir)
         merged = open_dataset(self.repo_id, root=merged_dir)
         lengths = [int(merged.meta.episodes[i]["length"]) for i in range(merged.meta.total_episodes)]

@@ -18,6 +18,28 @@ from kisa_lerobot.cli import ConfigError
 
 BLOCK_COLORS = ("red", "blue", "pink")  # CALVIN's three blocks, in scene_obs order
 
+# What each dimension of CALVIN's robot_obs (15), scene_obs (24) and rel_actions (7) is, in CALVIN's
+# order: the `names` of observation.state, observation.environment_state and action in every dataset
+# we write (Playtable's 8-d state drops the arm joints: its hand is mocap-driven).
+_EULER = ("roll", "pitch", "yaw")
+ROBOT_OBS_NAMES = (
+    *(f"tcp_{a}" for a in "xyz"),
+    *(f"tcp_{a}" for a in _EULER),
+    "gripper_opening_width",
+    *(f"arm_joint_{i}" for i in range(1, 8)),
+    "gripper_action",
+)
+SCENE_OBS_NAMES = (
+    "sliding_door",
+    "drawer",
+    "button",
+    "switch",
+    "lightbulb",
+    "green_light",
+    *(f"{color}_block_{a}" for color in BLOCK_COLORS for a in (*"xyz", *_EULER)),
+)
+ACTION_NAMES = (*(f"d_tcp_{a}" for a in "xyz"), *(f"d_tcp_{a}" for a in _EULER), "gripper")
+
 
 @dataclass(frozen=True)
 class Task:

@@ -36,7 +36,15 @@ from kisa_lerobot.sim.playtable.dataset_layout import (
     SCENE_META_FILE,
     STATIC_KEY,
 )
-from kisa_lerobot.sim.playtable.state import ACTION_DIM, ROBOT_OBS_DIM, SCENE_OBS_DIM, SymbolicState
+from kisa_lerobot.sim.playtable.state import (
+    ACTION_DIM,
+    ACTION_NAMES,
+    ROBOT_OBS_DIM,
+    ROBOT_OBS_NAMES,
+    SCENE_OBS_DIM,
+    SCENE_OBS_NAMES,
+    SymbolicState,
+)
 
 SPLIT_IDS = {"train": 0, "test": 1}
 # libsvtav1 speed preset. LeRobot's default is 12, which the SVT-AV1 that PyAV ships maps to 10 (the
@@ -318,9 +326,13 @@ def dataset_features(cfg: DemoConfig) -> dict:
     h = w = cfg.static_size
     features = {
         STATIC_KEY: {"dtype": "video", "shape": (h, w, 3), "names": ["height", "width", "channels"]},
-        "observation.state": {"dtype": "float32", "shape": (ROBOT_OBS_DIM,), "names": None},
-        "observation.environment_state": {"dtype": "float32", "shape": (SCENE_OBS_DIM,), "names": None},
-        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+        "observation.state": {"dtype": "float32", "shape": (ROBOT_OBS_DIM,), "names": list(ROBOT_OBS_NAMES)},
+        "observation.environment_state": {
+            "dtype": "float32",
+            "shape": (SCENE_OBS_DIM,),
+            "names": list(SCENE_OBS_NAMES),
+        },
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": list(ACTION_NAMES)},
     }
     if cfg.gripper_camera:
         features[GRIPPER_KEY] = {
@@ -575,10 +587,12 @@ def _shard_jobs(cfg: DemoConfig, split: str, num_episodes: int, work: Path) -> I
 
 
 def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], out: Path) -> Path:
+    import av
     from lerobot.datasets.dataset_tools import merge_datasets
 
     from kisa_lerobot.data import EpisodeAnnotation, open_dataset, write_annotated_dataset
     from kisa_lerobot.data.backend_probe import quiet_backend_probe
+    from kisa_lerobot.data.ffmpeg_log import ffmpeg_log_level
     from kisa_lerobot.data.writer import default_provenance
     from kisa_lerobot.sim.playtable.tasks import skill_index_of_task, skill_library, task_set
 
@@ -586,7 +600,8 @@ def _merge_and_annotate(cfg: DemoConfig, split: str, shard_paths: list[Path], ou
     shards = [open_dataset(f"{cfg.repo_id}_{p.name}", root=p) for p in shard_paths]
     merged_dir = work / "merged"
     shutil.rmtree(merged_dir, ignore_errors=True)
-    with quiet_backend_probe():  # merge_datasets reopens the copies without a video backend
+    # merge_datasets reopens the copies without a video backend, and concatenates their videos
+    with quiet_backend_probe(), ffmpeg_log_level(av.logging.ERROR):
         merge_datasets(shards, output_repo_id=f"{cfg.repo_id}_{split}", output_dir=merged_dir)
     merged = open_dataset(f"{cfg.repo_id}_{split}", root=merged_dir)  # reopened with the pyav backend
     summaries = []

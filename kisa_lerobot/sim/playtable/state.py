@@ -10,7 +10,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kisa_lerobot.data.calvin.vocabulary import ACTION_NAMES as CALVIN_ACTION_NAMES
 from kisa_lerobot.data.calvin.vocabulary import BLOCK_COLORS
+from kisa_lerobot.data.calvin.vocabulary import ROBOT_OBS_NAMES as CALVIN_ROBOT_OBS_NAMES
+from kisa_lerobot.data.calvin.vocabulary import SCENE_OBS_NAMES as CALVIN_SCENE_OBS_NAMES
 
 # scene_obs, 24-d, CALVIN's order.
 SLIDER = 0  # sliding door joint position (m); 0 = door at the left end, larger = further right
@@ -32,25 +35,11 @@ ROBOT_OBS_DIM = 8
 
 ACTION_DIM = 7  # dpos (3), deuler (3), gripper (-1 close / 1 open), each in [-1, 1]
 
-# What each dimension is, as datasets (`names`) and LeRobot's env descriptors name them; CALVIN's
-# words for robot_obs / scene_obs / rel_actions, in CALVIN's order.
-_EULER = ("roll", "pitch", "yaw")
-ROBOT_OBS_NAMES = (
-    *(f"tcp_{a}" for a in "xyz"),
-    *(f"tcp_{a}" for a in _EULER),
-    "gripper_opening_width",
-    "gripper_action",
-)
-SCENE_OBS_NAMES = (
-    "sliding_door",
-    "drawer",
-    "button",
-    "switch",
-    "lightbulb",
-    "green_light",
-    *(f"{color}_block_{a}" for color in BLOCKS for a in (*"xyz", *_EULER)),
-)
-ACTION_NAMES = (*(f"d_tcp_{a}" for a in "xyz"), *(f"d_tcp_{a}" for a in _EULER), "gripper")
+# What each dimension is, as datasets (`names`) and LeRobot's env descriptors name them: CALVIN's
+# words for robot_obs / scene_obs / rel_actions, in CALVIN's order, less the 7 arm joints.
+ROBOT_OBS_NAMES = tuple(n for n in CALVIN_ROBOT_OBS_NAMES if not n.startswith("arm_joint_"))
+SCENE_OBS_NAMES = CALVIN_SCENE_OBS_NAMES
+ACTION_NAMES = CALVIN_ACTION_NAMES
 
 # Names a block's contacts are reported with: one label per *link* of CALVIN's scene. CALVIN's
 # fixed table is one body whose links are the desk with the cabinet housing (base_link), the shelf
