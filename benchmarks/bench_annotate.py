@@ -272,6 +272,14 @@ def bench_workers(args, work: Path, n_eps: int, n_frames: int) -> None:
         )
 
 
+def _high_water_kb(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+            return next((int(line.split()[1]) for line in f if line.startswith("VmHWM:")), 0)
+    except OSError:  # it has just ended
+        return 0
+
+
 def bench_episode_lengths(args) -> None:
     """Section 4: peak RSS of kisa-annotate (a fresh process) on one-episode datasets of each length."""
     from kisa_lerobot.data.synthetic import make_synthetic_dataset
@@ -312,11 +320,14 @@ def bench_episode_lengths(args) -> None:
         ]
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        _, status, usage = os.wait4(proc.pid, 0)
-        if os.waitstatus_to_exitcode(status) != 0:
+        peak_kb = 0
+        while proc.poll() is None:  # the exec'd process's own high-water mark (rusage would also
+            peak_kb = max(peak_kb, _high_water_kb(proc.pid))  # count this process's pages at the fork)
+            time.sleep(0.2)
+        if proc.returncode != 0:
             raise SystemExit(f"kisa-annotate failed on {root}: {proc.stderr.read()[-2000:]}")
         print(
-            f"  {n:6d} frames: peak RSS {usage.ru_maxrss / 1024:7.0f} MB, {time.perf_counter() - t0:6.1f} s",
+            f"  {n:6d} frames: peak RSS {peak_kb / 1024:7.0f} MB, {time.perf_counter() - t0:6.1f} s",
             flush=True,
         )
     print(f"work dir: {work}")
