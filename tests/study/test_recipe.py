@@ -14,10 +14,14 @@ METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt"]
 MODES = ["subtask", "chain"]
 
 
+STUDY_FOLDERS = {"demos", "eval_chains", "kisa", "policy_data", "policies", "eval", "results"}
+
+
 def _stage_dirs(root):
-    """The study's stages (not those of recipes/ab_lisa_vq.py, which test_ab_lisa_vq.py adds here)."""
+    """The study's own stages: not those the A/B and diagnostic recipes add beside it (their tests run
+    on the same study, in any order)."""
     return sorted(
-        p.parent for p in root.rglob("stage_config.json") if "ab_lisa_vq" not in p.relative_to(root).parts
+        p.parent for p in root.rglob("stage_config.json") if p.relative_to(root).parts[0] in STUDY_FOLDERS
     )
 
 
