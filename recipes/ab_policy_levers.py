@@ -33,7 +33,9 @@ ARMS: dict[str, Arm] = {
     "chunk10_queue5": Arm(("--policy.chunk_size=10", "--policy.n_action_steps=5")),
     "binary_gripper": Arm(("--policy.binary_gripper=true",)),
     "state_noise": Arm(("--policy.state_noise_std=0.1",)),
+    # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),
+    "steps_x5": Arm(steps=5.0),
     # half the width: a step about half the cost, so twice the steps in about the same time
     "width64_steps_x2": Arm(("--policy.d_model=64",), steps=2.0),
 }

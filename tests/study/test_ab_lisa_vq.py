@@ -21,7 +21,7 @@ def test_ab_reuses_the_study_and_tables_each_arm(study_run):
             "--preset=ci",
             f"--output_dir={root}",
             "--progress=false",
-            "--arms=[default,before_fix]",
+            "--arms=[before_fix]",  # one arm: the arm machinery, not the lever, is tested
         ],
         cwd=REPO,
         env={**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"},
@@ -40,10 +40,7 @@ def test_ab_reuses_the_study_and_tables_each_arm(study_run):
         assert f"[skip] {stage}" in proc.stdout, stage  # the study's work, reused
     assert "[run ] ab_lisa_vq/before_fix/eval/subtask/lisa/seed0" in proc.stdout
     out = root / "ab_lisa_vq"
-    for arm, (context, estimator, positions) in {
-        "default": ("rollout", "straight_through", "all"),
-        "before_fix": ("window", "rotation", "governed"),
-    }.items():
+    for arm, (context, estimator, positions) in {"before_fix": ("window", "rotation", "governed")}.items():
         run = (
             out / arm / "policies" / "lisa" / "seed0" / "train" / "checkpoints" / "last" / "pretrained_model"
         )
@@ -56,11 +53,11 @@ def test_ab_reuses_the_study_and_tables_each_arm(study_run):
         )
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [(r["instruction_mode"], r["method"]) for r in rows] == [
-        (mode, m) for mode in ("subtask", "chain") for m in ("lcbc", "default", "before_fix")
+        (mode, m) for mode in ("subtask", "chain") for m in ("lcbc", "before_fix")
     ]
     md = (out / "results.md").read_text()
     assert "| LISA:before_fix" in md and "| LCBC" in md
     perplexity = json.loads((out / "perplexity.json").read_text())
-    assert set(perplexity) == {"default", "before_fix"}
+    assert set(perplexity) == {"before_fix"}
     assert all(1.0 <= p <= 20.0 for ps in perplexity.values() for p in ps)  # logged by lerobot-train
     assert (out / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
