@@ -20,6 +20,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from kisa_lerobot.lerobot_compat import TRACKING_OFF
+from kisa_lerobot.study.warm_train import THREADED_EXIT
 
 # method -> (policy type, extra lerobot-train flags, which dataset variant it trains on)
 METHODS: dict[str, tuple[str, tuple[str, ...], str]] = {
@@ -225,6 +226,7 @@ def train_runs_warm(
         cwd=str(Path(__file__).resolve().parents[2]),
     )
     failures: list[str] = []
+    reported = 0
     bar = tqdm(total=len(runs), desc="lerobot-train runs (warm)", unit="run", disable=not progress)
     try:
         proc.stdin.write(json.dumps(spec))
@@ -235,13 +237,14 @@ def train_runs_warm(
             except json.JSONDecodeError:
                 continue
             run = runs[int(msg["index"])]
+            reported += 1
             bar.update()
             if msg["rc"] != 0 or not run.pretrained_dir.is_dir():
                 failures.append(_failure(run, msg["rc"]))
             elif on_done is not None:
                 on_done(run, float(msg["seconds"]))
         rc = proc.wait()
-        if rc != 0 and not failures:
+        if rc != 0 and not failures and not (rc == THREADED_EXIT and reported == 0):
             failures.append(f"The warm training server exited with {rc} before finishing every run.")
     finally:
         if proc.poll() is None:  # interrupted: do not leave orphans behind
@@ -250,6 +253,9 @@ def train_runs_warm(
         bar.close()
     if failures:
         raise PolicyTrainingError("\n\n".join(failures))
+    if rc == THREADED_EXIT and reported == 0:  # it refused to fork (its reason is on stderr above)
+        print("[note] the warm training server cannot fork safely here: each run starts its own process")
+        train_runs(runs, jobs, threads_per_job, on_done, progress)
 
 
 def train_runs(

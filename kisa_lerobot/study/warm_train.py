@@ -4,7 +4,8 @@ Why: on a small CPU machine each fresh ``lerobot-train`` process spends tens of 
 LeRobot, transformers and loading the frozen MiniLM before its first step; the quick study preset
 trains 15 policies, so start-up alone would eat minutes of its budget. Here one server process
 pays that once (no torch computation runs in it, and nothing it imports starts a thread, so
-forking is safe: ``serve`` refuses to fork otherwise), then forks a child per run
+forking is safe: ``serve`` refuses to fork otherwise, and ``train_runs_warm`` then trains each
+run in a process of its own), then forks a child per run
 that calls LeRobot's own ``lerobot_train.main()`` with the run's argv, exactly what the
 ``lerobot-train`` console script does (plugin discovery included). Each child is still a separate
 process with its own seed, logging and accelerate state, and writes its own ``train.log``.
@@ -24,6 +25,9 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
+
+THREADED_EXIT = 3  # the server refused to fork (train_runs_warm then trains the runs one process each)
 
 
 def _preload() -> None:
@@ -81,15 +85,29 @@ def _threads() -> int:
         return 1
 
 
+def _thread_names() -> list[str]:
+    return [p.read_text().strip() for p in sorted(Path("/proc/self/task").glob("*/comm"))]
+
+
+def _settle(seconds: float = 10.0) -> int:
+    """Wait for threads an import started and is finishing (joined pools exit a moment later)."""
+    deadline = time.monotonic() + seconds
+    while _threads() > 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return _threads()
+
+
 def serve() -> None:
     spec = json.loads(sys.stdin.read())
     _preload()
-    if _threads() > 1:
-        raise RuntimeError(
-            f"the warm training server has {_threads()} threads after its imports, so forking runs from it "
-            "is unsafe; start it through policy_training.train_runs_warm (its environment keeps "
-            "pyarrow's jemalloc from starting a thread), or train with policy_training.train_runs."
+    if _settle() > 1:
+        print(
+            f"the warm training server has {_threads()} threads after its imports ({_thread_names()}), "
+            "so forking runs from it is unsafe",
+            file=sys.stderr,
+            flush=True,
         )
+        sys.exit(THREADED_EXIT)
     jobs = max(1, int(spec.get("jobs", 1)))
     queue = list(enumerate(spec["runs"]))[::-1]
     active: dict[int, tuple[int, float]] = {}  # pid -> (index, start time)
