@@ -99,5 +99,10 @@ def write_arm_results(
     (out / "results.md").write_text(text, encoding="utf-8")
     write_csv(groups, out / "results.csv")
     bar_plot(groups, out / "results.png", title=title)
+    budget_doc = {
+        row: {"steps": results.steps[row], "train_s": [float(x) for x in results.train_s.get(row, [])]}
+        for row in results.steps
+    }  # what a learning curve over steps or wall time reads (benchmarks/plot_policy_steps.py)
+    (out / "budget.json").write_text(json.dumps(budget_doc, indent=1) + "\n", encoding="utf-8")
     print(text)
     return {"md": out / "results.md", "csv": out / "results.csv", "png": out / "results.png"}

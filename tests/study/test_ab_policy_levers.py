@@ -53,6 +53,12 @@ def test_levers_reuse_the_study_and_train_each_arm_with_its_flags_and_budget(stu
         (mode, f"lisa_gt:{a}") for mode in ("subtask", "chain") for a in ("default", "chunk10_ensemble")
     ]
     assert "training" in (out / "results.md").read_text()  # each row's wall time is reported
+    budget = json.loads((out / "budget.json").read_text())  # what a curve over steps reads
+    assert {row: b["steps"] for row, b in budget.items()} == {
+        "lisa_gt:default": 2,
+        "lisa_gt:chunk10_ensemble": 2,
+    }
+    assert all(len(b["train_s"]) == 1 and b["train_s"][0] > 0 for b in budget.values())
 
 
 def test_diagnostics_of_a_finished_study(study_run):
