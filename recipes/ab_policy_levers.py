@@ -74,7 +74,11 @@ def run_ab(cfg: ABConfig) -> dict:
         f"preset `{r.preset}`: {r.policy_episodes} policy demos, {r.policy_steps} lerobot-train steps x "
         f"batch {r.policy_batch_size} (an arm's `steps` scales them), {r.eval_chains} chains of 5, env seed "
         f"{r.eval_seed}; mean ± sample std over {r.policy_seeds} policy seed(s).",
-        *(f"`{a}`: {' '.join(ARMS[a].flags) or 'the study settings'}" for a in cfg.arms),
+        *(
+            f"`{a}`: {' '.join(ARMS[a].flags) or 'the study settings'}"
+            + (f", {ARMS[a].steps:g}x the steps" if ARMS[a].steps != 1.0 else "")
+            for a in cfg.arms
+        ),
     ]
     return write_arm_results(
         results, root / "ab_policy_levers", "Policy levers A/B (issue 31)", notes, study.MODE_TITLES
