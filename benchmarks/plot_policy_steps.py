@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import statistics
 from collections import defaultdict
 from pathlib import Path
@@ -60,7 +61,7 @@ def plot(rows: list[dict], png: Path) -> None:
             ax.errorbar(
                 [p["steps"] for p in pts],
                 [p["avg_len_mean"] for p in pts],
-                yerr=[0.0 if p["avg_len_std"] != p["avg_len_std"] else p["avg_len_std"] for p in pts],
+                yerr=[0.0 if math.isnan(p["avg_len_std"]) else p["avg_len_std"] for p in pts],
                 marker="o",
                 capsize=3,
                 label=method,

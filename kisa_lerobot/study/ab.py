@@ -84,7 +84,9 @@ def _train_seconds(stage_dir: Path) -> float:
 def write_arm_results(
     results: ArmResults, out: Path, title: str, notes: Sequence[str], mode_titles: Mapping[str, str]
 ) -> dict[str, Path]:
-    """results.md (a table per mode, each row's training budget), results.csv, results.png."""
+    """results.md (a table per mode, each row's training budget), results.csv, results.png, and
+    budget.json (each row's steps and training wall times: what a learning curve over steps or wall
+    time reads, benchmarks/plot_policy_steps.py)."""
     from kisa_lerobot.study.results import bar_plot, markdown_table, summarise_methods, write_csv
 
     labels = {row: row for row in results.steps}
@@ -102,7 +104,12 @@ def write_arm_results(
     budget_doc = {
         row: {"steps": results.steps[row], "train_s": [float(x) for x in results.train_s.get(row, [])]}
         for row in results.steps
-    }  # what a learning curve over steps or wall time reads (benchmarks/plot_policy_steps.py)
+    }
     (out / "budget.json").write_text(json.dumps(budget_doc, indent=1) + "\n", encoding="utf-8")
     print(text)
-    return {"md": out / "results.md", "csv": out / "results.csv", "png": out / "results.png"}
+    return {
+        "md": out / "results.md",
+        "csv": out / "results.csv",
+        "png": out / "results.png",
+        "budget": out / "budget.json",
+    }

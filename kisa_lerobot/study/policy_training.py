@@ -244,7 +244,8 @@ def train_runs_warm(
             elif on_done is not None:
                 on_done(run, float(msg["seconds"]))
         rc = proc.wait()
-        if rc != 0 and not failures and not (rc == THREADED_EXIT and reported == 0):
+        refused = rc == THREADED_EXIT and reported == 0  # it would not fork (its reason is on stderr)
+        if rc != 0 and not failures and not refused:
             failures.append(f"The warm training server exited with {rc} before finishing every run.")
     finally:
         if proc.poll() is None:  # interrupted: do not leave orphans behind
@@ -253,7 +254,7 @@ def train_runs_warm(
         bar.close()
     if failures:
         raise PolicyTrainingError("\n\n".join(failures))
-    if rc == THREADED_EXIT and reported == 0:  # it refused to fork (its reason is on stderr above)
+    if refused:
         print("[note] the warm training server cannot fork safely here: each run starts its own process")
         train_runs(runs, jobs, threads_per_job, on_done, progress)
 

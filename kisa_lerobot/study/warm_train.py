@@ -100,9 +100,10 @@ def _settle(seconds: float = 10.0) -> int:
 def serve() -> None:
     spec = json.loads(sys.stdin.read())
     _preload()
-    if _settle() > 1:
+    threads = _settle()
+    if threads > 1:
         print(
-            f"the warm training server has {_threads()} threads after its imports ({_thread_names()}), "
+            f"the warm training server has {threads} threads after its imports ({_thread_names()}), "
             "so forking runs from it is unsafe",
             file=sys.stderr,
             flush=True,

@@ -51,6 +51,15 @@ def test_ab_reuses_the_study_and_tables_each_arm(study_run):
             estimator,
             positions,
         )
+    from lerobot_policy_lisa import LISAConfig
+
+    default = LISAConfig()  # the default arm passes no flags: it trains with these
+    assert (default.skill_source, default.skill_context, default.vq_estimator, default.vq_bc_positions) == (
+        "vq",
+        "rollout",
+        "straight_through",
+        "all",
+    )
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [(r["instruction_mode"], r["method"]) for r in rows] == [
         (mode, m) for mode in ("subtask", "chain") for m in ("lcbc", "before_fix")
