@@ -10,13 +10,16 @@ Two sources, in order of preference:
 2. ``language_persistent`` rows of style ``"subtask"`` only (e.g. a dataset labelled by LeRobot's own
    ``lerobot-annotate`` or by hand): each row starts a segment at the frame whose stored timestamp is
    nearest to the row's; ``content`` is mapped to a skill through the library (name or any
-   instruction; ``None`` = unknown, -1). Frames before the first row are unknown. Keyframes are the
-   end frames of the segments of known skill, confidence is 1.
+   instruction; ``None`` = unknown, -1), or through ``text_map`` for texts in other words (built by
+   ``kisa_lerobot.pipeline.label_mapping`` from the text encoder). Frames before the first row are
+   unknown. Keyframes are the end frames of the segments of known skill, confidence is 1.
 """
 
 from __future__ import annotations
 
 import json
+from collections import Counter
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -107,14 +110,28 @@ def _segments_from_columns(keyframe: np.ndarray, skill: np.ndarray) -> tuple[Seg
     return segs
 
 
+def reads_rows(dataset, from_rows: bool = False) -> bool:
+    """Whether ``read_annotations`` takes this dataset's labels from its subtask rows (it has no
+    columns of ours, or ``from_rows``): only then do the rows' words have to name library skills."""
+    from lerobot.datasets.language import LANGUAGE_PERSISTENT
+
+    features = dataset.meta.features
+    has_columns = not from_rows and all(k in features for k in (KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE))
+    return not has_columns and LANGUAGE_PERSISTENT in features
+
+
 def read_annotations(
-    dataset, library: SkillLibrary | None = None, from_rows: bool = False
+    dataset,
+    library: SkillLibrary | None = None,
+    from_rows: bool = False,
+    text_map: Mapping[str, int] | None = None,
 ) -> dict[int, EpisodeAnnotation]:
     """Annotations of every (loaded) episode of ``dataset``, keyed by episode index.
 
     ``library`` is only needed for datasets that carry subtask rows but not our columns; by default it
     is read from the dataset's ``meta/skills.json``. ``from_rows=True`` reads the subtask rows alone
     even where our columns exist (e.g. another annotator's rows kept beside ours, to compare them).
+    ``text_map``: skill index (or ``UNKNOWN_SKILL``) of subtask texts that name no library skill.
     """
     from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
@@ -164,27 +181,35 @@ def read_annotations(
                     f"Episode {ep_idx} of {dataset.repo_id} has no {LANGUAGE_PERSISTENT} rows of style "
                     f"'{SUBTASK_STYLE}'; label every episode or drop the unlabelled ones."
                 )
-            out[ep_idx] = _annotation_from_rows(ep_idx, n, rows, timestamps, library, dataset.repo_id)
+            out[ep_idx] = _annotation_from_rows(
+                ep_idx, n, rows, timestamps, library, dataset.repo_id, text_map or {}
+            )
     return out
 
 
-def subtask_texts(dataset) -> list[str]:
-    """Every distinct ``content`` of the dataset's subtask rows, in order of first appearance: the
-    skills of a dataset labelled by another tool (e.g. ``lerobot-annotate``), which has no library."""
+def subtask_text_counts(dataset) -> Counter[str]:
+    """How many subtask rows carry each distinct ``content`` over the dataset's episodes, in order of
+    first appearance (rows are per episode: LeRobot repeats them on every frame)."""
     import pyarrow.parquet as pq
     from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
+    counts: Counter[str] = Counter()
     if LANGUAGE_PERSISTENT not in dataset.meta.features:
-        return []
-    seen: dict[str, None] = {}
+        return counts
     for path in sorted((Path(dataset.root) / "data").glob("*/*.parquet")):
         table = pq.read_table(path, columns=["episode_index", LANGUAGE_PERSISTENT])
         _, first = np.unique(table.column("episode_index").to_numpy(), return_index=True)
         for rows in table.column(LANGUAGE_PERSISTENT).take(first).to_pylist():
             for r in rows or []:
                 if r.get("style") == SUBTASK_STYLE and r.get("content") is not None:
-                    seen.setdefault(str(r["content"]), None)
-    return list(seen)
+                    counts[str(r["content"])] += 1
+    return counts
+
+
+def subtask_texts(dataset) -> list[str]:
+    """Every distinct ``content`` of the dataset's subtask rows, in order of first appearance: the
+    skills of a dataset labelled by another tool (e.g. ``lerobot-annotate``), which has no library."""
+    return list(subtask_text_counts(dataset))
 
 
 def _skill_text(library: SkillLibrary, skill: int) -> str | None:
@@ -192,7 +217,9 @@ def _skill_text(library: SkillLibrary, skill: int) -> str | None:
     return None if int(skill) == UNKNOWN_SKILL or int(skill) >= len(library) else library.texts[int(skill)]
 
 
-def _annotation_from_rows(ep_idx, n, rows, timestamps, library: SkillLibrary, repo_id) -> EpisodeAnnotation:
+def _annotation_from_rows(
+    ep_idx, n, rows, timestamps, library: SkillLibrary, repo_id, text_map: Mapping[str, int]
+) -> EpisodeAnnotation:
     starts = _starts_from_rows(rows, timestamps)
     if starts[0][0] != 0:
         starts.insert(0, (0, {"content": None}))
@@ -202,13 +229,16 @@ def _annotation_from_rows(ep_idx, n, rows, timestamps, library: SkillLibrary, re
         content = row.get("content")
         if content is None:
             skill = UNKNOWN_SKILL
+        elif str(content) in text_map:
+            skill = int(text_map[str(content)])
         else:
             try:
                 skill = library.index_of_text(str(content))
             except KeyError:
                 raise NoAnnotationsError(
                     f"Episode {ep_idx} of {repo_id}: subtask {content!r} is not a skill of the library "
-                    f"{list(library.names)}; add it (as a name or instruction) to the library you pass."
+                    f"{list(library.names)}; add it (as a name or instruction) to the library you pass, "
+                    "or let kisa-train map it by meaning (--labels.enabled=true, the default)."
                 ) from None
         segs.append(Segment(start, end, skill))
     keyframes = [s.end for s in segs if s.skill != UNKNOWN_SKILL]

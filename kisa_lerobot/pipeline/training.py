@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,7 @@ from kisa_lerobot.pipeline.checkpoint import (
 )
 from kisa_lerobot.pipeline.data_parallel import DataParallel, main_first
 from kisa_lerobot.pipeline.episodes import LabelledEpisode
+from kisa_lerobot.pipeline.label_mapping import LabelMappingConfig, describe, map_subtask_texts
 from kisa_lerobot.pipeline.predict import (
     ChainSearchConfig,
     PeakSearchConfig,
@@ -430,6 +432,9 @@ class TrainConfig:
     # skill library JSON; default: the dataset's meta/skills.json (needed for datasets labelled only
     # with language_persistent subtask rows by other tools)
     skill_library: str | None = None
+    # subtask rows in other words (another tool's or a person's): mapped to the nearest skill by text
+    # embedding, or left unknown (their episodes skipped); see kisa_lerobot.pipeline.label_mapping
+    labels: LabelMappingConfig = field(default_factory=LabelMappingConfig)
     output_dir: str = "outputs/kisa/checkpoint"
     cache_dir: str | None = "outputs/kisa/embedding_cache"
     vision_encoder: str = "efficientnet-lite0"
@@ -520,6 +525,8 @@ class PreparedData:
 def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> PreparedData:
     """Open the dataset(s), read ground truth and the library, embed every episode once (cached)."""
     from kisa_lerobot.data import SkillLibrary, open_dataset, read_annotations, read_skill_library
+    from kisa_lerobot.data.columns import SKILLS_META_FILE
+    from kisa_lerobot.data.ground_truth import reads_rows, subtask_text_counts
     from kisa_lerobot.encoders.cache import EmbeddingCache
     from kisa_lerobot.encoders.sampling import FrameSampling
     from kisa_lerobot.pipeline.episodes import load_labelled_episodes, split_episodes
@@ -527,17 +534,23 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
     sampling = FrameSampling(stride=cfg.stride, num_frames=cfg.num_frames)
     cache = EmbeddingCache(cfg.cache_dir) if cfg.cache_dir else None
     ds = open_dataset(cfg.repo_id, root=cfg.dataset_root)
+    val_ds = open_dataset(None, root=cfg.val_root) if cfg.val_root else ds
     given = SkillLibrary.load(cfg.skill_library) if cfg.skill_library else None
-    truth = read_annotations(ds, given)  # NoAnnotationsError first: the clearer message
+    mapping = None
+    row_sources = [d for d in ([ds] if val_ds is ds else [ds, val_ds]) if reads_rows(d)]
+    if row_sources and (given is not None or (Path(ds.root) / SKILLS_META_FILE).is_file()):
+        counts = sum((subtask_text_counts(d) for d in row_sources), Counter())
+        mapping = map_subtask_texts(counts, given or read_skill_library(ds.root), text_encoder, cfg.labels)
+    text_map = mapping.skills if mapping is not None else None
+    truth = read_annotations(ds, given, text_map=text_map)  # NoAnnotationsError first: the clearer message
     library = given if given is not None else read_skill_library(ds.root)
     if cfg.val_root:
-        val_ds = open_dataset(None, root=cfg.val_root)
-        val_truth = read_annotations(val_ds, library)
+        val_truth = read_annotations(val_ds, library, text_map=text_map)
         if given is None:
             check_library(library, read_skill_library(val_ds.root))
         train_ids, val_ids = sorted(truth), sorted(val_truth)
     else:
-        val_ds, val_truth = ds, truth
+        val_truth = truth
         train_ids, val_ids = split_episodes(sorted(truth), cfg.val_fraction, cfg.loop.seed)
     state_stats = None
     if cfg.state_keys:  # both splits checked before anything is embedded
@@ -577,6 +590,8 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
         else f"fraction {cfg.val_fraction} of dataset",
         "val_episode_indices": [e.episode_index for e in val],
     }
+    if mapping is not None:
+        info["label_mapping"] = mapping.summary()
     return PreparedData(train, val, library, text, info, state_stats)
 
 
@@ -643,6 +658,11 @@ def summarize(result: TrainResult) -> str:
         f"peaks chosen on validation: distance={peak.distance}, prominence={peak.prominence}, "
         f"smoothing={peak.smoothing} (val F1@100 {result.checkpoint.peak_selection.get('val_f1_100', np.nan):.3f})"
         + _chain_summary(result.checkpoint.chain_alignment)
+        + (
+            f"\n{describe(result.checkpoint.train['label_mapping'])}"
+            if "label_mapping" in result.checkpoint.train
+            else ""
+        )
     )
 
 
