@@ -51,6 +51,18 @@ adds chunks 10-13, seeds 2820-2823):
     .venv/bin/python benchmarks/learning_curve.py ... --sizes='[1000]' --methods='[refiner]' \\
         --seeds='[1,2]' --train.state_keys=observation.state
 
+Semi-supervised points (issue 32): ``--unlabeled_roots`` (datasets whose label columns are never
+read) and ``--unlabeled_sizes`` give the refiner the first U of their episodes to self-train on
+(``kisa_lerobot.pipeline.self_training``, ``--self_training.*``); those runs are named
+``refiner[+state]+u<U>`` and drawn beside the labelled-only ones (U = 0). The 2026-12-24 curve
+(docs/results.md has the splits' commands):
+
+    .venv/bin/python benchmarks/learning_curve.py --train_roots='[/work/data/s5/chunk_00/train,/work/data/s5/chunk_01/train,/work/data/s5/chunk_02/train]' \\
+        --unlabeled_roots='[/work/data/s5/chunk_03/train,...,/work/data/s5/chunk_07/train]' \\
+        --val_root=/work/data/s5/val/test --test_root=/work/data/s5/test/test --methods='[refiner]' \\
+        --sizes='[25,50,100,300]' --unlabeled_sizes='[0,500]' --train.state_keys=observation.state \\
+        --output_dir=benchmarks/semi_supervised --train.cache_dir=/work/data/s5/cache --train.torch_threads=1
+
 Resumable: each (method, size, seed) writes ``runs/<method>[+state]_n<N>_s<seed>.json`` when done and
 is skipped on a rerun; ``learning_curve.csv`` and ``learning_curve.png`` are rewritten from all runs.
 """
@@ -83,6 +95,7 @@ from kisa_lerobot.pipeline.predict import (
     to_native,
 )
 from kisa_lerobot.pipeline.refinement import fit_refiner
+from kisa_lerobot.pipeline.self_training import SelfTrainingConfig, self_train_refiner
 from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
 METHODS = ("kisa", "ft", "probe", "refiner", "uvd", "kts")
@@ -96,6 +109,7 @@ LABELS = {
 }
 UNSUPERVISED = ("uvd", "kts")  # no training: the same figures at every size, no top-1
 STATE_SUFFIX = "+state"  # runs whose KISA / probe also read the robot state (--train.state_keys)
+UNLABELLED_TAG = "+u"  # refiner runs self-trained on that many unlabelled demos: refiner+state+u500
 REPORTED = ("strict_f1_100", "f1_100", "strict_mae_100", "mae_100", "number_error", "top1", "mirror_error")
 
 
@@ -121,6 +135,16 @@ class CurveConfig:
     ft_patience: int = 5
     probe: ProbeConfig = field(default_factory=ProbeConfig)
     refiner: RefinerConfig = field(default_factory=RefinerConfig)
+    # unlabelled demos for the refiner's self-training (their label columns are never read); 0 = none
+    unlabeled_roots: list[str] = field(default_factory=list)
+    unlabeled_sizes: list[int] = field(default_factory=lambda: [0])
+    self_training: SelfTrainingConfig = field(default_factory=SelfTrainingConfig)
+
+
+def split_name(name: str) -> tuple[str, bool, int]:
+    """(method, reads the state, unlabelled demos) of a run name such as ``refiner+state+u500``."""
+    name, _, u = name.partition(UNLABELLED_TAG)
+    return name.removesuffix(STATE_SUFFIX), name.endswith(STATE_SUFFIX), int(u or 0)
 
 
 def _rows(preds, episodes, mirror_of, with_skills=True) -> list[dict]:
@@ -161,9 +185,22 @@ def _playtable_meta(root) -> list[dict]:
 
 
 def run_method(
-    method, train, val, test, long_ids, text, library, cfg: CurveConfig, seed, state_stats, vision, tenc
+    method,
+    train,
+    val,
+    test,
+    long_ids,
+    text,
+    library,
+    cfg: CurveConfig,
+    seed,
+    state_stats,
+    vision,
+    tenc,
+    unlabelled=(),
 ):
-    """Train one method on ``train`` with early stopping on ``val``; test-split figures."""
+    """Train one method on ``train`` with early stopping on ``val`` (the refiner also self-trains on
+    ``unlabelled`` episodes when given); test-split figures."""
     from kisa_lerobot.pipeline.episodes import vision_only
     from kisa_lerobot.pipeline.training import make_template, train_kisa
 
@@ -250,18 +287,18 @@ def run_method(
         preds = [to_native(segment(e), e.indices, e.length) for e in test]
         info = {"best_step": 0}
     elif method == "refiner":
-        fitted = fit_refiner(
-            train,
-            val,
-            len(library),
-            replace(cfg.refiner, seed=int(seed)),
-            state_stats,
-            cfg.train.loop.progress,
-        )
+        rcfg, progress = replace(cfg.refiner, seed=int(seed)), cfg.train.loop.progress
+        if unlabelled:
+            fitted = self_train_refiner(
+                train, val, list(unlabelled), len(library), rcfg, cfg.self_training, state_stats, progress
+            )
+        else:
+            fitted = fit_refiner(train, val, len(library), rcfg, state_stats, progress)
         info = {
             "best_step": fitted.info["best_step"],
             "rule": fitted.rule.to_dict(),
             "refiner": cfg.refiner.to_dict(),
+            **({"self_training": fitted.info["self_training"]} if unlabelled else {}),
         }
         preds = [fitted.segment(e) for e in test]
     else:
@@ -305,15 +342,20 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
     _, val, _ = load_split(cfg.val_root, cfg.train, vision, library)
     _, test, tasks = load_split(cfg.test_root, cfg.train, vision, library)
     long_ids = {e for e, n in tasks.items() if n >= cfg.long_chain_min_tasks}
+    pool = load_unlabelled(cfg, vision, max(cfg.unlabeled_sizes, default=0))
 
     for n in sorted(cfg.sizes):
         if n > len(train_all):
             print(f"size {n}: only {len(train_all)} labelled training demos available; skipped", flush=True)
             continue
-        for method in cfg.methods:
+        runs = [(m, u) for m in cfg.methods for u in sorted(cfg.unlabeled_sizes) if u == 0 or m == "refiner"]
+        for method, u in runs:
+            if u > len(pool):
+                print(f"{u} unlabelled demos: only {len(pool)} available; skipped", flush=True)
+                continue
             for seed in cfg.seeds:
                 reads_state = cfg.train.state_keys and method not in ("ft", *UNSUPERVISED)
-                name = method + (STATE_SUFFIX if reads_state else "")
+                name = method + (STATE_SUFFIX if reads_state else "") + (f"{UNLABELLED_TAG}{u}" if u else "")
                 path = out / "runs" / f"{name}_n{n}_s{seed}.json"
                 if path.is_file():
                     continue
@@ -331,11 +373,13 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
                     state_stats,
                     vision,
                     text_encoder,
+                    pool[:u],
                 )
                 c1 = resource.getrusage(resource.RUSAGE_SELF)
                 result.update(
                     method=name,
                     size=n,
+                    unlabelled=u,
                     seed=int(seed),
                     val_episodes=len(val),
                     test_episodes=len(test),
@@ -358,6 +402,28 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
     return out
 
 
+def load_unlabelled(cfg: CurveConfig, vision, need: int) -> list:
+    """The first ``need`` episodes of ``cfg.unlabeled_roots``, root by root: frame embeddings and
+    state only (``load_unlabelled_episodes`` never reads a label column)."""
+    from kisa_lerobot.data import open_dataset
+    from kisa_lerobot.encoders.cache import EmbeddingCache
+    from kisa_lerobot.encoders.sampling import FrameSampling
+    from kisa_lerobot.pipeline.self_training import load_unlabelled_episodes
+
+    tcfg, pool = cfg.train, []
+    sampling = FrameSampling(stride=tcfg.stride, num_frames=tcfg.num_frames)
+    cache = EmbeddingCache(tcfg.cache_dir) if tcfg.cache_dir else None
+    for root in cfg.unlabeled_roots:
+        if len(pool) >= need:
+            break
+        ds = open_dataset(None, root=root)
+        wanted = list(range(min(int(ds.meta.total_episodes), need - len(pool))))
+        pool += load_unlabelled_episodes(
+            ds, vision, tcfg.camera_key, sampling, cache, tcfg.loop.progress, tcfg.state_keys, wanted
+        )
+    return pool
+
+
 def _finite(x):
     """``x`` with every non-finite float (a MAE without a matched pair) as None, for strict JSON."""
     if isinstance(x, dict):
@@ -378,6 +444,7 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
             [
                 "method",
                 "size",
+                "unlabelled",
                 "seed",
                 "best_step",
                 *REPORTED,
@@ -391,6 +458,7 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
                 [
                     r["method"],
                     r["size"],
+                    r.get("unlabelled", 0),
                     r["seed"],
                     r["best_step"],
                     *[_fmt(r["test"].get(k)) for k in REPORTED],
@@ -404,6 +472,7 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
+    unlabelled = {split_name(r["method"])[2] for r in runs} - {0}
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), dpi=110)
     for ax, key, target, title in (
         (axes[0], "strict_f1_100", 0.90, "strict F1 @100"),
@@ -419,17 +488,19 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
             xs = sorted(pts)
             ys = np.array([np.mean(pts[x]) for x in xs])
             es = np.array([np.std(pts[x]) for x in xs])
-            base = method.removesuffix(STATE_SUFFIX)
-            label = LABELS[base] + (" + robot state" if method != base else "")
+            base, state, u = split_name(method)
+            label = LABELS[base] + (" + robot state" if state else "")
+            label += f" + {u} unlabelled (self-training)" if u else ""
             ax.errorbar(
                 xs,
                 100 * ys,
                 yerr=100 * es,
-                marker="o",
+                marker="s" if u else "o",
                 capsize=3,
                 label=label,
-                ls="--" if method != base else "-",
-                color=f"C{METHODS.index(base)}",  # a method and its + state run share a colour
+                ls="--" if state else "-",
+                # a method and its + state run share a colour; each unlabelled size has its own
+                color=f"C{METHODS.index(base) if not u else len(METHODS) + sorted(unlabelled).index(u)}",
             )
         ax.axhline(100 * target, color="gray", ls="--", lw=1, label=f"target {100 * target:.0f} %")
         ax.set_xscale("log")
@@ -447,8 +518,9 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
     return csv_path, png_path
 
 
-def _curve_order(method: str) -> tuple[int, bool]:
-    return METHODS.index(method.removesuffix(STATE_SUFFIX)), method.endswith(STATE_SUFFIX)
+def _curve_order(method: str) -> tuple[int, bool, int]:
+    base, state, u = split_name(method)
+    return METHODS.index(base), state, u
 
 
 def _fmt(v) -> str:

@@ -390,9 +390,12 @@ def train_kisa_variant(
     )
     loop = replace(vcfg.loop, seed=seed)
     refiner = vcfg.refiner if variant == "kisa" and vcfg.refiner.enabled else None
+    unlabelled = data.unlabelled if refiner is not None else []  # only the refiner self-trains
     ckpt_dir = out / "checkpoints" / f"{variant}_seed{seed}"
     if resume:
-        done = load_finished(ckpt_dir, template, loop, len(data.train), len(data.val), device, refiner)
+        done = load_finished(
+            ckpt_dir, template, loop, len(data.train), len(data.val), device, refiner, len(unlabelled)
+        )
         if done is not None:
             log.info("Reusing the finished training in %s", ckpt_dir)
             return done
@@ -407,6 +410,8 @@ def train_kisa_variant(
         device=device,
         peak_search=vcfg.peak_search,
         refiner=refiner,
+        unlabelled=unlabelled,
+        self_training=vcfg.self_training,
     )
 
 

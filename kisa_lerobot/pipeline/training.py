@@ -57,6 +57,7 @@ from kisa_lerobot.pipeline.predict import (
     to_native,
 )
 from kisa_lerobot.pipeline.refinement import FittedRefiner, fit_refiner
+from kisa_lerobot.pipeline.self_training import SelfTrainingConfig, UnlabelledEpisode, self_train_refiner
 
 log = logging.getLogger(__name__)
 VAL_SEED = 12345  # anchors / negatives of the validation loss: the same at every evaluation
@@ -152,10 +153,13 @@ def train_kisa(
     peak_search: PeakSearchConfig | None = None,
     parallel: DataParallel | None = None,
     refiner: RefinerConfig | None = None,
+    unlabelled: list[UnlabelledEpisode] | None = None,
+    self_training: SelfTrainingConfig | None = None,
 ) -> TrainResult:
     """Train a temporal module (sizes, loss, encoders, library from ``template``); save to
     ``output_dir`` every ``save_every`` steps and at the end (with the peak parameters chosen on
-    ``val_eps``, and with ``refiner`` enabled the offline refiner trained on the same episodes).
+    ``val_eps``, and with ``refiner`` enabled the offline refiner trained on the same episodes, then
+    self-trained on ``unlabelled`` ones when given; see ``kisa_lerobot.pipeline.self_training``).
     ``resume=True`` continues from the checkpoint in ``output_dir``. ``parallel``: the process group
     of an ``accelerate launch`` run (see ``kisa_lerobot.pipeline.data_parallel``)."""
     if not train_eps:
@@ -166,6 +170,11 @@ def train_kisa(
         raise ConfigError(
             "No validation episodes: peak parameters are chosen on a held-out split; give val_root or a "
             "val_fraction that leaves at least one labelled episode."
+        )
+    if unlabelled and not (refiner is not None and refiner.enabled):
+        raise ConfigError(
+            "--unlabeled_root trains the offline refiner on unlabelled episodes; it needs "
+            "--refiner.enabled=true (the default)."
         )
     if text_embeddings.shape[0] != len(template.library):
         raise ValueError(
@@ -216,6 +225,8 @@ def train_kisa(
     }
     if parallel is not None:
         train_info["num_processes"] = parallel.world_size
+    if unlabelled:
+        train_info["unlabelled_episodes"] = len(unlabelled)
 
     def snapshot(at_step: int, final: bool) -> KisaCheckpoint:
         ckpt = replace(template, step=at_step, train={**train_info, "history": history})
@@ -312,17 +323,20 @@ def train_kisa(
         train_info["early_stopping"] = {"best_step": best["step"], "stopped_at": step}
     final = snapshot(step, final=True)
     if refiner is not None and refiner.enabled:
-        attach_refiner(
-            final,
-            fit_refiner(
+        args = (len(template.library), replace(refiner, seed=loop.seed))
+        if unlabelled:
+            fitted = self_train_refiner(
                 train_eps,
                 val_eps,
-                len(template.library),
-                replace(refiner, seed=loop.seed),
+                unlabelled,
+                *args,
+                self_training or SelfTrainingConfig(),
                 template.state_stats,
                 loop.progress,
-            ),
-        )
+            )
+        else:
+            fitted = fit_refiner(train_eps, val_eps, *args, template.state_stats, loop.progress)
+        attach_refiner(final, fitted)
     if out_dir is not None:
         save_checkpoint(out_dir, final, module, opt, gen)
         (out_dir / "history.json").write_text(json.dumps(history, indent=1) + "\n", encoding="utf-8")
@@ -366,6 +380,7 @@ def load_finished(
     val_episodes: int,
     device: str | torch.device = "cpu",
     refiner: RefinerConfig | None = None,
+    unlabelled_episodes: int = 0,
 ) -> TrainResult | None:
     """The training ``train_kisa`` finished in ``output_dir`` with these settings (its
     ``history.json`` is written last), or None when it never finished. Seeded training gives the
@@ -385,6 +400,8 @@ def load_finished(
     differ += [k for k, v in run.items() if k != "progress" and prev.train.get(k) != v]
     if bool(refiner is not None and refiner.enabled) != prev.has_refiner:
         differ.append("refiner")
+    if prev.train.get("unlabelled_episodes", 0) != unlabelled_episodes:
+        differ.append("unlabelled_episodes")
     if differ:
         raise CheckpointMismatchError(
             f"{out_dir} holds a KISA training with other settings ({', '.join(differ)}); pass "
@@ -427,6 +444,10 @@ class TrainConfig:
     # held-out split: a second dataset, or else this fraction of the training dataset's episodes
     val_root: str | None = None
     val_fraction: float = 0.2
+    # episodes without labels (any label columns they carry are never read): the offline refiner
+    # self-trains on its confident pseudo-labels of them (kisa_lerobot.pipeline.self_training)
+    unlabeled_root: str | None = None
+    self_training: SelfTrainingConfig = field(default_factory=SelfTrainingConfig)
     # one camera, or several joined with '+' (their embeddings are concatenated per frame)
     camera_key: str = "observation.images.static+observation.images.gripper"
     # skill library JSON; default: the dataset's meta/skills.json (needed for datasets labelled only
@@ -520,6 +541,7 @@ class PreparedData:
     text_embeddings: torch.Tensor
     info: dict
     state_stats: dict[str, list[float]] | None = None  # {"mean", "std"} of the training dataset's state
+    unlabelled: list[UnlabelledEpisode] = field(default_factory=list)  # --unlabeled_root's episodes
 
 
 def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> PreparedData:
@@ -582,6 +604,19 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
         cfg.state_keys,
     )
     text = text_encoder.encode_texts(list(library.texts))
+    unlabelled = []
+    if cfg.unlabeled_root:
+        from kisa_lerobot.pipeline.self_training import load_unlabelled_episodes
+
+        unlabelled = load_unlabelled_episodes(
+            open_dataset(None, root=cfg.unlabeled_root),
+            vision_encoder,
+            cfg.camera_key,
+            sampling,
+            cache,
+            cfg.loop.progress,
+            cfg.state_keys,
+        )
     info = {
         "dataset_root": str(Path(cfg.dataset_root).resolve()),
         "dataset_repo_id": ds.repo_id,
@@ -592,7 +627,9 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
     }
     if mapping is not None:
         info["label_mapping"] = mapping.summary()
-    return PreparedData(train, val, library, text, info, state_stats)
+    if cfg.unlabeled_root:
+        info["unlabeled_root"] = str(Path(cfg.unlabeled_root).resolve())
+    return PreparedData(train, val, library, text, info, state_stats, unlabelled)
 
 
 def build_encoders(cfg, device: torch.device):
@@ -608,7 +645,7 @@ def preflight(cfg: TrainConfig, *roots: str | None) -> None:
     typo should not wait for the encoders to find out)."""
     from kisa_lerobot.pipeline.streaming import check_local_camera
 
-    for root in (cfg.dataset_root, cfg.val_root, *roots):
+    for root in (cfg.dataset_root, cfg.val_root, cfg.unlabeled_root, *roots):
         if root is not None:
             check_local_camera(root, cfg.camera_key)
 
@@ -646,6 +683,8 @@ def run_training(cfg: TrainConfig, vision_encoder=None, text_encoder=None) -> Tr
         peak_search=cfg.peak_search,
         parallel=parallel,
         refiner=cfg.refiner,
+        unlabelled=data.unlabelled,
+        self_training=cfg.self_training,
     )
 
 
@@ -658,11 +697,24 @@ def summarize(result: TrainResult) -> str:
         f"peaks chosen on validation: distance={peak.distance}, prominence={peak.prominence}, "
         f"smoothing={peak.smoothing} (val F1@100 {result.checkpoint.peak_selection.get('val_f1_100', np.nan):.3f})"
         + _chain_summary(result.checkpoint.chain_alignment)
+        + _self_training_summary(result.checkpoint.refiner)
         + (
             f"\n{describe(result.checkpoint.train['label_mapping'])}"
             if "label_mapping" in result.checkpoint.train
             else ""
         )
+    )
+
+
+def _self_training_summary(refiner: dict | None) -> str:
+    doc = (refiner or {}).get("train", {}).get("self_training")
+    if not doc:
+        return ""
+    kept = doc["rounds"][doc["kept_round"]]
+    return (
+        f"\nself-training on {doc['unlabelled_episodes']} unlabelled episodes: round {doc['kept_round']} of "
+        f"{len(doc['rounds']) - 1} kept ({kept['pseudo_episodes']} pseudo-labelled), validation score "
+        f"{doc['rounds'][0]['val_score']:.3f} -> {kept['val_score']:.3f}"
     )
 
 

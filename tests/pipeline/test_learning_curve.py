@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -86,6 +87,26 @@ def test_learning_curve_on_tiny_counts(labelled, vision, text, tmp_path):
     with open(out / "learning_curve.csv") as fh:
         methods = [r["method"] for r in csv.DictReader(fh)]
     assert methods.count("probe+state") == 1 and methods.count("probe") == 1
+    # the refiner self-trained on unlabelled demos (the plain source: no label columns at all)
+    lc.run_curve(
+        replace(
+            cfg,
+            methods=["refiner", "kisa"],
+            sizes=[3],
+            unlabeled_roots=[str(src.root)],
+            unlabeled_sizes=[0, 2, 5],
+        ),
+        vision,
+        text,
+    )
+    with open(out / "learning_curve.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["method"].startswith("refiner")]
+    assert [(r["method"], r["unlabelled"]) for r in rows] == [("refiner", "0"), ("refiner+u2", "2")]  # no u5
+    run = json.loads((out / "runs" / "refiner+u2_n3_s0.json").read_text())
+    assert (
+        run["self_training"]["unlabelled_episodes"] == 2 and run["self_training"]["rounds"][0]["round"] == 0
+    )
+    assert lc.split_name("refiner+state+u500") == ("refiner", True, 500)
 
 
 def test_a_nested_flag_keeps_the_curve_defaults():

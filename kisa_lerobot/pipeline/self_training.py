@@ -1,0 +1,202 @@
+"""Self-training the offline refiner on unlabelled episodes: labels from a few demos, data from many.
+
+A user labels tens of episodes and has hundreds more unlabelled. After the refiner is fitted on the
+labelled ones, each round it labels the unlabelled episodes itself, keeps those it is confident
+about, and is fitted again from scratch on the labelled episodes plus those pseudo-labelled ones.
+
+An episode's confidence is the mean, over its sampled frames, of the refiner's probability of the
+skill its segmentation gives the frame. Which confidence is enough is decided on the labelled
+validation split, never on the unlabelled episodes: the validation episodes are sorted by the same
+confidence and the threshold is the lowest one at which the episodes above it still score at least
+``min_score`` (mean of strict F1@100 and top-1, the early-stopping criterion). A round is kept only
+when the refitted refiner scores better on validation than the one before it, so a round that learns
+from its own mistakes is discarded rather than stored. The unlabelled episodes' label columns, if
+they have any, are never read: only their frame embeddings and robot state.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from kisa_lerobot.cli import ConfigError
+from kisa_lerobot.metrics import selection_score
+from kisa_lerobot.model.refiner import RefinerConfig, refined_segmentation, refiner_probabilities
+from kisa_lerobot.pipeline.episodes import LabelledEpisode, sampled_segments
+from kisa_lerobot.pipeline.predict import prediction_metrics, to_native
+from kisa_lerobot.pipeline.refinement import FittedRefiner, fit_refiner
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SelfTrainingConfig:
+    """``kisa-train --self_training.*``: used when ``--unlabeled_root`` is given."""
+
+    rounds: int = 2  # refits on labelled + pseudo-labelled episodes (each kept only if validation improves)
+    # least validation score (mean of strict F1@100 and top-1) of the episodes above the threshold
+    min_score: float = 0.9
+
+    def __post_init__(self) -> None:
+        if self.rounds < 1:
+            raise ConfigError(f"--self_training.rounds must be >= 1, got {self.rounds}.")
+        if not 0.0 < self.min_score <= 1.0:
+            raise ConfigError(f"--self_training.min_score must be in (0, 1], got {self.min_score}.")
+
+
+@dataclass
+class UnlabelledEpisode:
+    """An episode with frame embeddings (and state) but no labels: what self-training reads."""
+
+    episode_index: int
+    indices: np.ndarray
+    embeddings: torch.Tensor
+    states: torch.Tensor | None = None
+
+    @property
+    def inputs(self) -> torch.Tensor:
+        return self.embeddings if self.states is None else torch.cat([self.embeddings, self.states], dim=-1)
+
+    @property
+    def length(self) -> int:
+        return int(self.indices[-1]) + 1
+
+
+def load_unlabelled_episodes(
+    dataset,
+    vision_encoder,
+    camera_key: str,
+    sampling,
+    cache=None,
+    progress: bool = True,
+    state_keys=None,
+    episodes: list[int] | None = None,
+) -> list[UnlabelledEpisode]:
+    """The episodes of ``dataset`` (default: all) embedded (through ``cache``), with their state at
+    the sampled frames when ``state_keys`` are given; nothing else of the dataset is read."""
+    from kisa_lerobot.data.state import check_state_keys, episode_states
+    from kisa_lerobot.encoders.embed import embed_dataset_episodes
+    from kisa_lerobot.pipeline.episodes import check_finite_embeddings
+    from kisa_lerobot.pipeline.streaming import check_camera
+
+    check_camera(dataset, camera_key)
+    wanted = episodes
+    if wanted is None:
+        wanted = (
+            list(range(dataset.meta.total_episodes)) if dataset.episodes is None else list(dataset.episodes)
+        )
+    states = {}
+    if state_keys:
+        check_state_keys(dataset, state_keys)
+        states = episode_states(dataset, state_keys, wanted)
+    out = []
+    stream = embed_dataset_episodes(
+        dataset, vision_encoder, camera_key, sampling, cache, episodes=wanted, progress=progress
+    )
+    for ep_idx, indices, emb in stream:
+        check_finite_embeddings(emb, ep_idx, dataset.repo_id)
+        if len(indices) < 2:
+            continue
+        state = torch.from_numpy(states[int(ep_idx)][indices]) if state_keys else None
+        out.append(UnlabelledEpisode(int(ep_idx), np.asarray(indices), emb.float(), state))
+    return out
+
+
+def _segment(fitted: FittedRefiner, episode):
+    """(sampled-timeline segmentation, its confidence) of one episode under ``fitted``."""
+    log_probs, key_probs = refiner_probabilities(fitted.module, episode.inputs)
+    seg = refined_segmentation(log_probs, key_probs, fitted.rule)
+    frame_skill = seg.frame_skills()
+    confidence = float(np.exp(log_probs[np.arange(len(frame_skill)), frame_skill]).mean())
+    return seg, confidence
+
+
+def confidence_threshold(fitted: FittedRefiner, val: list[LabelledEpisode], min_score: float) -> float:
+    """The lowest confidence at which the validation episodes above it score at least ``min_score``
+    on average (``inf`` when not even the most confident one does)."""
+    scored = []
+    for e in val:
+        seg, conf = _segment(fitted, e)
+        scored.append(
+            (conf, selection_score(prediction_metrics(to_native(seg, e.indices, e.length), e.truth, True)))
+        )
+    scored.sort(key=lambda cs: -cs[0])
+    means = np.cumsum([s for _, s in scored]) / np.arange(1, len(scored) + 1)
+    ok = np.flatnonzero(means >= min_score)
+    return float(scored[int(ok[-1])][0]) if ok.size else float("inf")
+
+
+def pseudo_label(
+    fitted: FittedRefiner, unlabelled: list[UnlabelledEpisode], threshold: float
+) -> list[LabelledEpisode]:
+    """The unlabelled episodes ``fitted`` labels with at least ``threshold`` confidence, as training
+    episodes whose ground truth is the refiner's own segmentation."""
+    out = []
+    for e in unlabelled:
+        seg, conf = _segment(fitted, e)
+        if conf < threshold:
+            continue
+        truth = to_native(seg, e.indices, e.length).to_annotation(e.episode_index)
+        out.append(
+            LabelledEpisode(
+                e.episode_index, e.indices, e.embeddings, truth, sampled_segments(truth, e.indices), e.states
+            )
+        )
+    return out
+
+
+def self_train_refiner(
+    train: list[LabelledEpisode],
+    val: list[LabelledEpisode],
+    unlabelled: list[UnlabelledEpisode],
+    num_skills: int,
+    refiner: RefinerConfig,
+    config: SelfTrainingConfig,
+    state_stats: dict[str, list[float]] | None = None,
+    progress: bool = True,
+) -> FittedRefiner:
+    """The refiner fitted on ``train``, then refitted on ``train`` plus its confident pseudo-labels of
+    ``unlabelled`` for up to ``config.rounds`` rounds; the best on ``val`` is returned, with every
+    round's threshold, episode count and validation score in ``info["self_training"]``."""
+    best = fit_refiner(train, val, num_skills, refiner, state_stats, progress)
+    rounds = [{"round": 0, "pseudo_episodes": 0, "threshold": None, "val_score": best.info["val_score"]}]
+    for r in range(1, config.rounds + 1):
+        threshold = confidence_threshold(best, val, config.min_score)
+        pseudo = pseudo_label(best, unlabelled, threshold)
+        entry = {"round": r, "threshold": threshold, "pseudo_episodes": len(pseudo)}
+        if not pseudo:
+            entry["kept"] = False
+            rounds.append(entry)
+            log.info(
+                "self-training round %d: no unlabelled episode above %.3f confidence; stopped", r, threshold
+            )
+            break
+        fitted = fit_refiner(
+            train + pseudo, val, num_skills, replace(refiner, seed=refiner.seed + r), state_stats, progress
+        )
+        entry.update(
+            val_score=fitted.info["val_score"], kept=fitted.info["val_score"] > best.info["val_score"]
+        )
+        rounds.append(entry)
+        log.info(
+            "self-training round %d: %d of %d unlabelled episodes above %.3f confidence, validation %.4f (%s)",
+            r,
+            len(pseudo),
+            len(unlabelled),
+            threshold,
+            fitted.info["val_score"],
+            "kept" if entry["kept"] else "discarded, stopped",
+        )
+        if not entry["kept"]:
+            break
+        best = fitted
+    best.info["self_training"] = {
+        "unlabelled_episodes": len(unlabelled),
+        "min_score": config.min_score,
+        "rounds": rounds,
+        "kept_round": max((e["round"] for e in rounds if e.get("kept", e["round"] == 0)), default=0),
+    }
+    return best
