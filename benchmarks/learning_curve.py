@@ -72,6 +72,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import resource
 import sys
 import time
@@ -95,7 +96,7 @@ from kisa_lerobot.pipeline.predict import (
     to_native,
 )
 from kisa_lerobot.pipeline.refinement import fit_refiner
-from kisa_lerobot.pipeline.self_training import SelfTrainingConfig, self_train_refiner
+from kisa_lerobot.pipeline.self_training import SelfTrainingConfig, self_train_refiner, task_aligned_labels
 from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
 
 METHODS = ("kisa", "ft", "probe", "refiner", "uvd", "kts")
@@ -109,7 +110,10 @@ LABELS = {
 }
 UNSUPERVISED = ("uvd", "kts")  # no training: the same figures at every size, no top-1
 STATE_SUFFIX = "+state"  # runs whose KISA / probe also read the robot state (--train.state_keys)
-UNLABELLED_TAG = "+u"  # refiner runs self-trained on that many unlabelled demos: refiner+state+u500
+# refiner runs self-trained on that many unlabelled demos: refiner+state+u500 (its own confident
+# labels), refiner+state+t500 (task-listing episodes labelled by KISA aligned to the task)
+UNLABELLED_TAGS = {"refiner": "u", "task": "t"}
+RUN_NAME = re.compile(r"^(?P<base>[a-z]+)(?P<state>\+state)?(?:\+(?P<tag>[ut])(?P<u>\d+))?$")
 REPORTED = ("strict_f1_100", "f1_100", "strict_mae_100", "mae_100", "number_error", "top1", "mirror_error")
 
 
@@ -141,10 +145,14 @@ class CurveConfig:
     self_training: SelfTrainingConfig = field(default_factory=SelfTrainingConfig)
 
 
-def split_name(name: str) -> tuple[str, bool, int]:
-    """(method, reads the state, unlabelled demos) of a run name such as ``refiner+state+u500``."""
-    name, _, u = name.partition(UNLABELLED_TAG)
-    return name.removesuffix(STATE_SUFFIX), name.endswith(STATE_SUFFIX), int(u or 0)
+def split_name(name: str) -> tuple[str, bool, int, str | None]:
+    """(method, reads the state, unlabelled demos, their label source) of a run name such as
+    ``refiner+state+u500``."""
+    m = RUN_NAME.match(name)
+    if m is None:
+        raise ValueError(f"{name!r} is not a learning-curve run name")
+    source = {v: k for k, v in UNLABELLED_TAGS.items()}.get(m["tag"])
+    return m["base"], bool(m["state"]), int(m["u"] or 0), source
 
 
 def _rows(preds, episodes, mirror_of, with_skills=True) -> list[dict]:
@@ -289,8 +297,24 @@ def run_method(
     elif method == "refiner":
         rcfg, progress = replace(cfg.refiner, seed=int(seed)), cfg.train.loop.progress
         if unlabelled:
+            given = []
+            if cfg.self_training.source == "task":  # KISA on the same labels, aligned to each task
+                template = make_template(
+                    cfg.train, vision, tenc, library, {"learning_curve": True}, state_stats
+                )
+                res = train_kisa(train, val, text, template, replace(cfg.train.loop, seed=int(seed)))
+                sep = cfg.self_training.task_separator
+                given = task_aligned_labels(res.module, text, res.checkpoint, list(unlabelled), sep)
             fitted = self_train_refiner(
-                train, val, list(unlabelled), len(library), rcfg, cfg.self_training, state_stats, progress
+                train,
+                val,
+                list(unlabelled),
+                len(library),
+                rcfg,
+                cfg.self_training,
+                state_stats,
+                progress,
+                given,
             )
         else:
             fitted = fit_refiner(train, val, len(library), rcfg, state_stats, progress)
@@ -355,7 +379,8 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
                 continue
             for seed in cfg.seeds:
                 reads_state = cfg.train.state_keys and method not in ("ft", *UNSUPERVISED)
-                name = method + (STATE_SUFFIX if reads_state else "") + (f"{UNLABELLED_TAG}{u}" if u else "")
+                tag = f"+{UNLABELLED_TAGS[cfg.self_training.source]}{u}" if u else ""
+                name = method + (STATE_SUFFIX if reads_state else "") + tag
                 path = out / "runs" / f"{name}_n{n}_s{seed}.json"
                 if path.is_file():
                     continue
@@ -472,7 +497,7 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    unlabelled = {split_name(r["method"])[2] for r in runs} - {0}
+    unlabelled = {split_name(r["method"])[2:] for r in runs} - {(0, None)}
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), dpi=110)
     for ax, key, target, title in (
         (axes[0], "strict_f1_100", 0.90, "strict F1 @100"),
@@ -488,9 +513,10 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
             xs = sorted(pts)
             ys = np.array([np.mean(pts[x]) for x in xs])
             es = np.array([np.std(pts[x]) for x in xs])
-            base, state, u = split_name(method)
+            base, state, u, source = split_name(method)
             label = LABELS[base] + (" + robot state" if state else "")
-            label += f" + {u} unlabelled (self-training)" if u else ""
+            how = "self-training" if source == "refiner" else "task-aligned labels + self-training"
+            label += f" + {u} unlabelled ({how})" if u else ""
             ax.errorbar(
                 xs,
                 100 * ys,
@@ -500,7 +526,7 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
                 label=label,
                 ls="--" if state else "-",
                 # a method and its + state run share a colour; each unlabelled size has its own
-                color=f"C{METHODS.index(base) if not u else len(METHODS) + sorted(unlabelled).index(u)}",
+                color=f"C{METHODS.index(base) if not u else len(METHODS) + sorted(unlabelled).index((u, source))}",
             )
         ax.axhline(100 * target, color="gray", ls="--", lw=1, label=f"target {100 * target:.0f} %")
         ax.set_xscale("log")
@@ -518,9 +544,9 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
     return csv_path, png_path
 
 
-def _curve_order(method: str) -> tuple[int, bool, int]:
-    base, state, u = split_name(method)
-    return METHODS.index(base), state, u
+def _curve_order(method: str) -> tuple[int, bool, int, str]:
+    base, state, u, source = split_name(method)
+    return METHODS.index(base), state, u, source or ""
 
 
 def _fmt(v) -> str:

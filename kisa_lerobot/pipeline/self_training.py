@@ -11,7 +11,13 @@ confidence and the threshold is the lowest one at which the episodes above it st
 ``min_score`` (mean of strict F1@100 and top-1, the early-stopping criterion). A round is kept only
 when the refitted refiner scores better on validation than the one before it, so a round that learns
 from its own mistakes is discarded rather than stored. The unlabelled episodes' label columns, if
-they have any, are never read: only their frame embeddings and robot state.
+they have any, are never read: only their frame embeddings, robot state and task string.
+
+``source="task"``: an unlabelled episode whose task string lists library skills ("open the drawer,
+then push the red block left", as Playtable's demos and many play datasets carry) is labelled by
+KISA aligned to that chain (``kisa-annotate --align_to_task``: the order is given, the alignment
+places the boundaries) and joins every round; the episodes whose task lists no library skills still
+go through the refiner's confidence filter.
 """
 
 from __future__ import annotations
@@ -24,12 +30,22 @@ import torch
 
 from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.metrics import selection_score
+from kisa_lerobot.model.chain_alignment import (
+    DEFAULT_SEPARATOR,
+    TaskNotInLibraryError,
+    align_chain,
+    parse_chain,
+)
+from kisa_lerobot.model.inference import Segmentation
 from kisa_lerobot.model.refiner import RefinerConfig, refined_segmentation, refiner_probabilities
 from kisa_lerobot.pipeline.episodes import LabelledEpisode, sampled_segments
-from kisa_lerobot.pipeline.predict import prediction_metrics, to_native
+from kisa_lerobot.pipeline.predict import prediction_metrics, similarity_curves, to_native
 from kisa_lerobot.pipeline.refinement import FittedRefiner, fit_refiner
 
 log = logging.getLogger(__name__)
+
+
+SOURCES = ("refiner", "task")
 
 
 @dataclass
@@ -39,8 +55,14 @@ class SelfTrainingConfig:
     rounds: int = 2  # refits on labelled + pseudo-labelled episodes (each kept only if validation improves)
     # least validation score (mean of strict F1@100 and top-1) of the episodes above the threshold
     min_score: float = 0.9
+    # "refiner": the refiner's confident labels only; "task": episodes whose task string lists library
+    # skills are labelled by KISA aligned to that chain, the others as with "refiner"
+    source: str = "refiner"
+    task_separator: str = DEFAULT_SEPARATOR
 
     def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise ConfigError(f"--self_training.source={self.source!r} is not one of {SOURCES}.")
         if self.rounds < 1:
             raise ConfigError(f"--self_training.rounds must be >= 1, got {self.rounds}.")
         if not 0.0 < self.min_score <= 1.0:
@@ -55,6 +77,7 @@ class UnlabelledEpisode:
     indices: np.ndarray
     embeddings: torch.Tensor
     states: torch.Tensor | None = None
+    task: str | None = None
 
     @property
     def inputs(self) -> torch.Tensor:
@@ -77,6 +100,7 @@ def load_unlabelled_episodes(
 ) -> list[UnlabelledEpisode]:
     """The episodes of ``dataset`` (default: all) embedded (through ``cache``), with their state at
     the sampled frames when ``state_keys`` are given; nothing else of the dataset is read."""
+    from kisa_lerobot.data.dataset_io import episode_task
     from kisa_lerobot.data.state import check_state_keys, episode_states
     from kisa_lerobot.encoders.embed import embed_dataset_episodes
     from kisa_lerobot.pipeline.episodes import check_finite_embeddings
@@ -101,7 +125,8 @@ def load_unlabelled_episodes(
         if len(indices) < 2:
             continue
         state = torch.from_numpy(states[int(ep_idx)][indices]) if state_keys else None
-        out.append(UnlabelledEpisode(int(ep_idx), np.asarray(indices), emb.float(), state))
+        task = episode_task(dataset, int(ep_idx))
+        out.append(UnlabelledEpisode(int(ep_idx), np.asarray(indices), emb.float(), state, task))
     return out
 
 
@@ -129,6 +154,14 @@ def confidence_threshold(fitted: FittedRefiner, val: list[LabelledEpisode], min_
     return float(scored[int(ok[-1])][0]) if ok.size else float("inf")
 
 
+def _labelled(e: UnlabelledEpisode, seg: Segmentation) -> LabelledEpisode:
+    """``e`` as a training episode whose ground truth is ``seg`` (on the sampled timeline)."""
+    truth = to_native(seg, e.indices, e.length).to_annotation(e.episode_index)
+    return LabelledEpisode(
+        e.episode_index, e.indices, e.embeddings, truth, sampled_segments(truth, e.indices), e.states
+    )
+
+
 def pseudo_label(
     fitted: FittedRefiner, unlabelled: list[UnlabelledEpisode], threshold: float
 ) -> list[LabelledEpisode]:
@@ -137,15 +170,29 @@ def pseudo_label(
     out = []
     for e in unlabelled:
         seg, conf = _segment(fitted, e)
-        if conf < threshold:
-            continue
-        truth = to_native(seg, e.indices, e.length).to_annotation(e.episode_index)
-        out.append(
-            LabelledEpisode(
-                e.episode_index, e.indices, e.embeddings, truth, sampled_segments(truth, e.indices), e.states
-            )
-        )
+        if conf >= threshold:
+            out.append(_labelled(e, seg))
     return out
+
+
+def task_aligned_labels(
+    module, text_embeddings: torch.Tensor, checkpoint, unlabelled: list[UnlabelledEpisode], separator: str
+) -> list[LabelledEpisode]:
+    """The unlabelled episodes whose task string chains library skills, labelled by KISA (``module``
+    and the chain alignment fitted in ``checkpoint``) aligned to that chain."""
+    prior, align = checkpoint.chain_aligner()
+    aliases = checkpoint.library.aliases()
+    chained = []
+    for e in unlabelled:
+        try:
+            chained.append((e, parse_chain(e.task or "", aliases, separator)))
+        except TaskNotInLibraryError:
+            continue
+    sims = similarity_curves(module, [e for e, _ in chained], text_embeddings)
+    return [
+        _labelled(e, align_chain(sim, order, e.indices, prior, align))
+        for (e, order), sim in zip(chained, sims, strict=True)
+    ]
 
 
 def self_train_refiner(
@@ -157,16 +204,24 @@ def self_train_refiner(
     config: SelfTrainingConfig,
     state_stats: dict[str, list[float]] | None = None,
     progress: bool = True,
+    task_labelled: list[LabelledEpisode] = (),
 ) -> FittedRefiner:
     """The refiner fitted on ``train``, then refitted on ``train`` plus its confident pseudo-labels of
     ``unlabelled`` for up to ``config.rounds`` rounds; the best on ``val`` is returned, with every
-    round's threshold, episode count and validation score in ``info["self_training"]``."""
+    round's threshold, episode count and validation score in ``info["self_training"]``.
+    ``task_labelled``: unlabelled episodes already labelled (``task_aligned_labels``); they join
+    every round and are left out of the confidence filter."""
     best = fit_refiner(train, val, num_skills, refiner, state_stats, progress)
+    done = {e.episode_index for e in task_labelled}
+    pool = [e for e in unlabelled if e.episode_index not in done]
     rounds = [{"round": 0, "pseudo_episodes": 0, "threshold": None, "val_score": best.info["val_score"]}]
     for r in range(1, config.rounds + 1):
+        if r > 1 and not pool:  # everything was task-labelled: another round would refit the same set
+            break
         threshold = confidence_threshold(best, val, config.min_score)
-        pseudo = pseudo_label(best, unlabelled, threshold)
+        pseudo = [*task_labelled, *pseudo_label(best, pool, threshold)]
         entry = {"round": r, "threshold": threshold, "pseudo_episodes": len(pseudo)}
+        entry["task_labelled"] = len(task_labelled)
         if not pseudo:
             entry["kept"] = False
             rounds.append(entry)
@@ -196,6 +251,7 @@ def self_train_refiner(
     best.info["self_training"] = {
         "unlabelled_episodes": len(unlabelled),
         "min_score": config.min_score,
+        "source": config.source,
         "rounds": rounds,
         "kept_round": max((e["round"] for e in rounds if e.get("kept", e["round"] == 0)), default=0),
     }

@@ -57,7 +57,12 @@ from kisa_lerobot.pipeline.predict import (
     to_native,
 )
 from kisa_lerobot.pipeline.refinement import FittedRefiner, fit_refiner
-from kisa_lerobot.pipeline.self_training import SelfTrainingConfig, UnlabelledEpisode, self_train_refiner
+from kisa_lerobot.pipeline.self_training import (
+    SelfTrainingConfig,
+    UnlabelledEpisode,
+    self_train_refiner,
+    task_aligned_labels,
+)
 
 log = logging.getLogger(__name__)
 VAL_SEED = 12345  # anchors / negatives of the validation loss: the same at every evaluation
@@ -325,14 +330,12 @@ def train_kisa(
     if refiner is not None and refiner.enabled:
         args = (len(template.library), replace(refiner, seed=loop.seed))
         if unlabelled:
+            st = self_training or SelfTrainingConfig()
+            given = []
+            if st.source == "task":  # KISA aligned to each task's chain labels those episodes
+                given = task_aligned_labels(module, text, final, unlabelled, st.task_separator)
             fitted = self_train_refiner(
-                train_eps,
-                val_eps,
-                unlabelled,
-                *args,
-                self_training or SelfTrainingConfig(),
-                template.state_stats,
-                loop.progress,
+                train_eps, val_eps, unlabelled, *args, st, template.state_stats, loop.progress, given
             )
         else:
             fitted = fit_refiner(train_eps, val_eps, *args, template.state_stats, loop.progress)

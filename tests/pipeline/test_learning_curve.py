@@ -106,7 +106,26 @@ def test_learning_curve_on_tiny_counts(labelled, vision, text, tmp_path):
     assert (
         run["self_training"]["unlabelled_episodes"] == 2 and run["self_training"]["rounds"][0]["round"] == 0
     )
-    assert lc.split_name("refiner+state+u500") == ("refiner", True, 500)
+    from kisa_lerobot.pipeline.self_training import SelfTrainingConfig
+
+    lc.run_curve(  # task-listing episodes labelled by KISA aligned to their task
+        replace(
+            cfg,
+            methods=["refiner"],
+            sizes=[3],
+            unlabeled_roots=[str(src.root)],
+            unlabeled_sizes=[2],
+            self_training=SelfTrainingConfig(source="task"),
+        ),
+        vision,
+        text,
+    )
+    run = json.loads((out / "runs" / "refiner+t2_n3_s0.json").read_text())
+    assert (
+        run["self_training"]["source"] == "task" and run["self_training"]["rounds"][1]["task_labelled"] == 2
+    )
+    assert lc.split_name("refiner+state+u500") == ("refiner", True, 500, "refiner")
+    assert lc.split_name("refiner+t40") == ("refiner", False, 40, "task")
 
 
 def test_a_nested_flag_keeps_the_curve_defaults():

@@ -125,3 +125,31 @@ def test_unlabelled_episodes_need_the_refiner(labelled, unlabelled, vision, text
     )
     with pytest.raises(ConfigError, match="needs --refiner.enabled=true"):
         run_training(cfg, vision, text)
+
+
+def test_task_source_labels_chained_episodes_by_the_aligned_annotator(
+    labelled, unlabelled, vision, text, tmp_path
+):
+    from kisa_lerobot.data import open_dataset
+    from kisa_lerobot.data.dataset_io import episode_task
+    from kisa_lerobot.model.chain_alignment import parse_chain
+
+    st = SelfTrainingConfig(rounds=2, min_score=0.5, source="task")
+    cfg = _config(labelled, tmp_path, "e", unlabeled_root=str(unlabelled[0]), self_training=st)
+    data = prepare_training_data(cfg, vision, text)
+    result = run_training(cfg, vision, text)
+    doc = result.checkpoint.refiner["train"]["self_training"]
+    assert doc["source"] == "task" and doc["rounds"][1]["task_labelled"] == 8
+    assert len(doc["rounds"]) == 2  # every episode lists its subtasks: no second round to run
+    # each task-aligned label is the episode's own chain, in order, placed by the alignment
+    from kisa_lerobot.pipeline.self_training import task_aligned_labels
+
+    given = task_aligned_labels(
+        result.module, data.text_embeddings, result.checkpoint, data.unlabelled, ", then "
+    )
+    ds = open_dataset(None, root=unlabelled[0])
+    for e in given:
+        order = parse_chain(episode_task(ds, e.episode_index), data.library.aliases())
+        assert [s.skill for s in e.truth.segments] == order
+    with pytest.raises(ConfigError, match="source='vlm' is not one of"):
+        SelfTrainingConfig(source="vlm")
