@@ -278,6 +278,32 @@ def test_variation_embodiment_and_held_out_compositions_are_recorded(tmp_path):
         generate_demos(small_config(tmp_path / "bad", compositions="l9"))
 
 
+def test_held_out_merge_drops_the_held_out_compositions_quietly(tmp_path, capfd):
+    """The merge of splits generated before a composition was held out (playtable_holdout): the
+    episodes holding one are dropped, the rest merged with their Playtable meta, and LeRobot's video
+    concatenation prints nothing of FFmpeg's."""
+    from kisa_lerobot.data import open_dataset
+    from kisa_lerobot.sim.playtable.splits import HoldOutConfig, hold_out_compositions
+
+    small = dict(max_tasks=2, static_size=32, compositions="l2", contact_sheet=False)
+    held = generate_demos(
+        small_config(tmp_path / "a", train_episodes=0, test_episodes=2, held_out="require", **small)
+    )
+    kept = generate_demos(small_config(tmp_path / "b", train_episodes=2, test_episodes=0, **small))
+    capfd.readouterr()
+    res = hold_out_compositions(
+        HoldOutConfig(sources=[str(kept["train"]), str(held["test"])], output_dir=str(tmp_path / "merged"))
+    )
+    assert (res["kept"], res["dropped"]) == (2, 2)
+    assert open_dataset(None, root=tmp_path / "merged").meta.total_episodes == 2
+    summaries = json.loads((tmp_path / "merged" / demos.EPISODES_META_FILE).read_text())
+    assert [s["source_episode"] for s in summaries] == [0, 1]
+    out = capfd.readouterr()
+    assert "moov atom" not in out.out + out.err
+    with pytest.raises(ValueError, match="nothing is left to merge"):
+        hold_out_compositions(HoldOutConfig(sources=[str(held["test"])], output_dir=str(tmp_path / "none")))
+
+
 def test_an_expert_whose_precondition_the_scene_breaks_redraws_the_episode():
     """Test episode 17 of seed 9000003 with the arm: its seventh task, stack_block, finds no block
     alone on the table (the symbolic chain allowed it, the physics before left the blocks otherwise);

@@ -105,10 +105,12 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
     import tempfile
     from pathlib import Path
 
+    import av
     from lerobot.datasets.dataset_tools import delete_episodes, merge_datasets
 
     from kisa_lerobot.data import open_dataset
     from kisa_lerobot.data.backend_probe import quiet_backend_probe
+    from kisa_lerobot.data.ffmpeg_log import ffmpeg_log_level
     from kisa_lerobot.sim.playtable.dataset_layout import EPISODES_META_FILE, SCENE_META_FILE
 
     if not cfg.sources:
@@ -131,6 +133,9 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
                 )
             skills = skills or doc
             bad = [e["episode_index"] for e in eps if contains_composition(e["tasks"], comps)]
+            dropped += len(bad)
+            if len(bad) == len(eps):  # LeRobot cannot delete every episode: the source adds nothing
+                continue
             ds = open_dataset(None, root=src)
             if bad:
                 with quiet_backend_probe():  # LeRobot's edits reopen their outputs without a backend
@@ -143,8 +148,12 @@ def hold_out_compositions(cfg: HoldOutConfig) -> dict:
                 for e in eps
                 if e["episode_index"] not in bad
             ]
-            dropped += len(bad)
-        with quiet_backend_probe():
+        if not kept_ds:
+            raise ValueError(
+                f"Every episode of {cfg.sources} holds a composition of {cfg.compositions!r}; nothing is left "
+                "to merge. Give splits generated with --compositions (which keeps those pairs out)."
+            )
+        with quiet_backend_probe(), ffmpeg_log_level(av.logging.ERROR):  # no INFO line per muxed video
             merge_datasets(kept_ds, output_repo_id=cfg.repo_id, output_dir=work / "merged")
         for k, s in enumerate(summaries):
             s["episode_index"] = k
