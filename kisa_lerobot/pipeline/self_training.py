@@ -8,7 +8,9 @@ An episode's confidence is the mean, over its sampled frames, of the refiner's p
 skill its segmentation gives the frame. Which confidence is enough is decided on the labelled
 validation split, never on the unlabelled episodes: the validation episodes are sorted by the same
 confidence and the threshold is the lowest one at which the episodes above it still score at least
-``min_score`` (mean of strict F1@100 and top-1, the early-stopping criterion). A round is kept only
+``min_score`` (mean of strict F1@100 and top-1, the early-stopping criterion); by default that bar
+is halfway between the refiner's own validation score and 1, so a weak refiner keeps the labels it
+is markedly better at and a strong one only near-perfect ones. A round is kept only
 when the refitted refiner scores better on validation than the one before it, so a round that learns
 from its own mistakes is discarded rather than stored. The unlabelled episodes' label columns, if
 they have any, are never read: only their frame embeddings, robot state and task string.
@@ -53,8 +55,9 @@ class SelfTrainingConfig:
     """``kisa-train --self_training.*``: used when ``--unlabeled_root`` is given."""
 
     rounds: int = 2  # refits on labelled + pseudo-labelled episodes (each kept only if validation improves)
-    # least validation score (mean of strict F1@100 and top-1) of the episodes above the threshold
-    min_score: float = 0.9
+    # least validation score (mean of strict F1@100 and top-1) of the episodes above the threshold;
+    # null = halfway between the refiner's own validation score and 1
+    min_score: float | None = None
     # "refiner": the refiner's confident labels only; "task": episodes whose task string lists library
     # skills are labelled by KISA aligned to that chain, the others as with "refiner"
     source: str = "refiner"
@@ -65,7 +68,7 @@ class SelfTrainingConfig:
             raise ConfigError(f"--self_training.source={self.source!r} is not one of {SOURCES}.")
         if self.rounds < 1:
             raise ConfigError(f"--self_training.rounds must be >= 1, got {self.rounds}.")
-        if not 0.0 < self.min_score <= 1.0:
+        if self.min_score is not None and not 0.0 < self.min_score <= 1.0:
             raise ConfigError(f"--self_training.min_score must be in (0, 1], got {self.min_score}.")
 
 
@@ -218,15 +221,17 @@ def self_train_refiner(
     for r in range(1, config.rounds + 1):
         if r > 1 and not pool:  # everything was task-labelled: another round would refit the same set
             break
-        threshold = confidence_threshold(best, val, config.min_score)
+        bar = config.min_score if config.min_score is not None else (1.0 + best.info["val_score"]) / 2
+        threshold = confidence_threshold(best, val, bar)
         pseudo = [*task_labelled, *pseudo_label(best, pool, threshold)]
-        entry = {"round": r, "threshold": threshold, "pseudo_episodes": len(pseudo)}
+        entry = {"round": r, "min_score": bar, "threshold": threshold if np.isfinite(threshold) else None}
+        entry["pseudo_episodes"] = len(pseudo)
         entry["task_labelled"] = len(task_labelled)
         if not pseudo:
             entry["kept"] = False
             rounds.append(entry)
             log.info(
-                "self-training round %d: no unlabelled episode above %.3f confidence; stopped", r, threshold
+                "self-training round %d: no unlabelled episode above %s confidence; stopped", r, threshold
             )
             break
         fitted = fit_refiner(
@@ -237,7 +242,7 @@ def self_train_refiner(
         )
         rounds.append(entry)
         log.info(
-            "self-training round %d: %d of %d unlabelled episodes above %.3f confidence, validation %.4f (%s)",
+            "self-training round %d: %d of %d unlabelled episodes above %s confidence, validation %.4f (%s)",
             r,
             len(pseudo),
             len(unlabelled),

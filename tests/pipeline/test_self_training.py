@@ -134,13 +134,14 @@ def test_task_source_labels_chained_episodes_by_the_aligned_annotator(
     from kisa_lerobot.data.dataset_io import episode_task
     from kisa_lerobot.model.chain_alignment import parse_chain
 
-    st = SelfTrainingConfig(rounds=2, min_score=0.5, source="task")
+    st = SelfTrainingConfig(rounds=2, source="task")  # the default bar: halfway to a perfect score
     cfg = _config(labelled, tmp_path, "e", unlabeled_root=str(unlabelled[0]), self_training=st)
     data = prepare_training_data(cfg, vision, text)
     result = run_training(cfg, vision, text)
     doc = result.checkpoint.refiner["train"]["self_training"]
     assert doc["source"] == "task" and doc["rounds"][1]["task_labelled"] == 8
     assert len(doc["rounds"]) == 2  # every episode lists its subtasks: no second round to run
+    assert doc["rounds"][1]["min_score"] == pytest.approx((1 + doc["rounds"][0]["val_score"]) / 2)
     # each task-aligned label is the episode's own chain, in order, placed by the alignment
     from kisa_lerobot.pipeline.self_training import task_aligned_labels
 
