@@ -34,6 +34,8 @@ class LabelledEpisode:
     truth:      the native ground-truth annotation (length = native frames)
     segments:   (start, end, skill) on the sampled timeline, contiguous from 0 to T'-1
     states:     float32 [T', Ds] robot state at the sampled frames (``state_keys``), None = vision only
+    boundaries: whether the segment boundaries are trusted (False: a pseudo-label's, which trains the
+                refiner's skill head only; see ``kisa_lerobot.pipeline.self_training``)
     """
 
     episode_index: int
@@ -42,6 +44,7 @@ class LabelledEpisode:
     truth: EpisodeAnnotation
     segments: list[tuple[int, int, int]]
     states: torch.Tensor | None = None
+    boundaries: bool = True
 
     @property
     def inputs(self) -> torch.Tensor:

@@ -58,10 +58,21 @@ def keyframe_targets(batch: EpisodeBatch) -> torch.Tensor:
     return ((batch.segment_end == t) & (t < batch.lengths[:, None] - 1)).float()
 
 
-def refiner_loss(module: TemporalModule, batch: EpisodeBatch, config: RefinerConfig) -> torch.Tensor:
+def refiner_loss(
+    module: TemporalModule,
+    batch: EpisodeBatch,
+    config: RefinerConfig,
+    keyframe_episodes: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Skill cross-entropy on every frame plus the keyframe loss on the episodes ``keyframe_episodes``
+    (bool [B]; default all) marks: pseudo-labelled episodes can teach the names without the boundaries."""
     skills, keys = split_outputs(module(batch.frames, batch.padding_mask))
     loss = F.cross_entropy(skills.flatten(0, 1), batch.skill_index.flatten(), ignore_index=-1)
     valid = ~batch.padding_mask
+    if keyframe_episodes is not None:
+        valid = valid & keyframe_episodes[:, None]
+    if not valid.any():
+        return loss
     key_loss = F.binary_cross_entropy_with_logits(
         keys[valid], keyframe_targets(batch)[valid], pos_weight=torch.tensor(config.keyframe_pos_weight)
     )
@@ -113,7 +124,8 @@ def fit_refiner(
     bar = tqdm(range(1, config.steps + 1), desc="refiner", disable=not progress)
     for step in bar:
         picks = torch.randperm(len(train), generator=gen)[: config.batch_size].tolist()
-        loss = refiner_loss(module, episode_batch([train[i] for i in picks]), config)
+        batch = [train[i] for i in picks]
+        loss = refiner_loss(module, episode_batch(batch), config, torch.tensor([e.boundaries for e in batch]))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)

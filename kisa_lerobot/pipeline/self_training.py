@@ -62,6 +62,9 @@ class SelfTrainingConfig:
     # skills are labelled by KISA aligned to that chain, the others as with "refiner"
     source: str = "refiner"
     task_separator: str = DEFAULT_SEPARATOR
+    # whether pseudo-labels also train the refiner's keyframe head (False: their names only, the
+    # boundaries learnt from the labelled episodes alone)
+    pseudo_boundaries: bool = True
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
@@ -160,8 +163,9 @@ def confidence_threshold(fitted: FittedRefiner, val: list[LabelledEpisode], min_
 def _labelled(e: UnlabelledEpisode, seg: Segmentation) -> LabelledEpisode:
     """``e`` as a training episode whose ground truth is ``seg`` (on the sampled timeline)."""
     truth = to_native(seg, e.indices, e.length).to_annotation(e.episode_index)
+    segments = sampled_segments(truth, e.indices)
     return LabelledEpisode(
-        e.episode_index, e.indices, e.embeddings, truth, sampled_segments(truth, e.indices), e.states
+        e.episode_index, e.indices, e.embeddings, truth, segments, e.states, boundaries=False
     )
 
 
@@ -234,6 +238,8 @@ def self_train_refiner(
                 "self-training round %d: no unlabelled episode above %s confidence; stopped", r, threshold
             )
             break
+        if config.pseudo_boundaries:
+            pseudo = [replace(p, boundaries=True) for p in pseudo]
         fitted = fit_refiner(
             train + pseudo, val, num_skills, replace(refiner, seed=refiner.seed + r), state_stats, progress
         )
@@ -257,6 +263,7 @@ def self_train_refiner(
         "unlabelled_episodes": len(unlabelled),
         "min_score": config.min_score,
         "source": config.source,
+        "pseudo_boundaries": config.pseudo_boundaries,
         "rounds": rounds,
         "kept_round": max((e["round"] for e in rounds if e.get("kept", e["round"] == 0)), default=0),
     }

@@ -154,3 +154,33 @@ def test_task_source_labels_chained_episodes_by_the_aligned_annotator(
         assert [s.skill for s in e.truth.segments] == order
     with pytest.raises(ConfigError, match="source='vlm' is not one of"):
         SelfTrainingConfig(source="vlm")
+
+
+def test_pseudo_labels_can_teach_names_without_boundaries(labelled, unlabelled, vision, text, tmp_path):
+    """With pseudo_boundaries=false a pseudo-labelled episode adds only the skill cross-entropy: the
+    keyframe loss of a batch of them is zero, and of a mixed batch it is the labelled episodes'."""
+    import torch.nn.functional as F
+
+    from kisa_lerobot.model.batch import episode_batch
+    from kisa_lerobot.model.refiner import refiner_temporal_config, split_outputs
+    from kisa_lerobot.model.temporal import TemporalModule
+    from kisa_lerobot.pipeline.refinement import fit_refiner, refiner_loss
+
+    cfg = _config(labelled, tmp_path, "f", unlabeled_root=str(unlabelled[0]))
+    data = prepare_training_data(cfg, vision, text)
+    fitted = fit_refiner(data.train, data.val, len(data.library), SMALL_REFINER, progress=False)
+    pseudo = pseudo_label(fitted, data.unlabelled, -float("inf"))
+    assert pseudo and not any(e.boundaries for e in pseudo) and all(e.boundaries for e in data.train)
+    torch.manual_seed(0)
+    dim = int(data.train[0].inputs.shape[1])
+    module = TemporalModule(refiner_temporal_config(SMALL_REFINER, dim, 0, len(data.library))).eval()
+    batch = episode_batch(pseudo[:3])
+    skills, _ = split_outputs(module(batch.frames, batch.padding_mask))
+    ce = F.cross_entropy(skills.flatten(0, 1), batch.skill_index.flatten(), ignore_index=-1)
+    names_only = refiner_loss(module, batch, SMALL_REFINER, torch.tensor([False] * 3))
+    assert torch.allclose(names_only, ce) and refiner_loss(module, batch, SMALL_REFINER) > ce
+    st = SelfTrainingConfig(rounds=1, min_score=0.5, pseudo_boundaries=False)
+    result = run_training(
+        _config(labelled, tmp_path, "g", unlabeled_root=str(unlabelled[0]), self_training=st), vision, text
+    )
+    assert result.checkpoint.refiner["train"]["self_training"]["pseudo_boundaries"] is False
