@@ -530,15 +530,20 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
             )
         ax.axhline(100 * target, color="gray", ls="--", lw=1, label=f"target {100 * target:.0f} %")
         ax.set_xscale("log")
+        sizes = sorted({r["size"] for r in runs})
+        ax.set_xticks(sizes, [str(n) for n in sizes])  # the measured sizes, not powers of ten
+        ax.minorticks_off()
         ax.set_xlabel("labelled training demos")
         ax.set_ylabel(f"{title} on the test split (%)")
         ax.set_ylim(0, 100)
         ax.grid(alpha=0.3)
         ax.set_title(title)
     handles, labels = axes[0].get_legend_handles_labels()  # every method has a strict F1
-    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=3, frameon=False)
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=2, frameon=False)
     fig.suptitle("Library-wide annotation (no instruction) vs number of labelled Playtable demos")
-    fig.tight_layout(rect=(0, 0.16, 1, 1))
+    rows = (len(handles) + 1) // 2
+    fig.set_figheight(5.2 + 0.22 * rows)
+    fig.tight_layout(rect=(0, 0.045 * rows + 0.02, 1, 1))
     fig.savefig(png_path)
     plt.close(fig)
     return csv_path, png_path
