@@ -63,8 +63,8 @@ class SelfTrainingConfig:
     source: str = "refiner"
     task_separator: str = DEFAULT_SEPARATOR
     # whether pseudo-labels also train the refiner's keyframe head (False: their names only, the
-    # boundaries learnt from the labelled episodes alone)
-    pseudo_boundaries: bool = True
+    # boundaries learnt from the labelled episodes alone; the better of the two in docs/results.md)
+    pseudo_boundaries: bool = False
 
     def __post_init__(self) -> None:
         if self.source not in SOURCES:

@@ -179,8 +179,8 @@ def test_pseudo_labels_can_teach_names_without_boundaries(labelled, unlabelled, 
     ce = F.cross_entropy(skills.flatten(0, 1), batch.skill_index.flatten(), ignore_index=-1)
     names_only = refiner_loss(module, batch, SMALL_REFINER, torch.tensor([False] * 3))
     assert torch.allclose(names_only, ce) and refiner_loss(module, batch, SMALL_REFINER) > ce
-    st = SelfTrainingConfig(rounds=1, min_score=0.5, pseudo_boundaries=False)
+    st = SelfTrainingConfig(rounds=1, min_score=0.5, pseudo_boundaries=True)
     result = run_training(
         _config(labelled, tmp_path, "g", unlabeled_root=str(unlabelled[0]), self_training=st), vision, text
     )
-    assert result.checkpoint.refiner["train"]["self_training"]["pseudo_boundaries"] is False
+    assert result.checkpoint.refiner["train"]["self_training"]["pseudo_boundaries"] is True
