@@ -54,14 +54,17 @@ adds chunks 10-13, seeds 2820-2823):
 Semi-supervised points (issue 32): ``--unlabeled_roots`` (datasets whose label columns are never
 read) and ``--unlabeled_sizes`` give the refiner the first U of their episodes to self-train on
 (``kisa_lerobot.pipeline.self_training``, ``--self_training.*``); those runs are named
-``refiner[+state]+u<U>`` and drawn beside the labelled-only ones (U = 0). The 2026-12-24 curve
-(docs/results.md has the splits' commands):
+``refiner[+state]+u<U>`` (the refiner's own confident labels) or ``+t<U>``
+(``--self_training.source=task``) and drawn beside the labelled-only ones (U = 0). The 2026-12-24
+curve (``docs/figures/semi_supervised_curve.*``; docs/results.md has the splits' commands and the
+flags of each point):
 
     .venv/bin/python benchmarks/learning_curve.py --train_roots='[/work/data/s5/chunk_00/train,/work/data/s5/chunk_01/train,/work/data/s5/chunk_02/train]' \\
         --unlabeled_roots='[/work/data/s5/chunk_03/train,...,/work/data/s5/chunk_07/train]' \\
         --val_root=/work/data/s5/val/test --test_root=/work/data/s5/test/test --methods='[refiner]' \\
-        --sizes='[25,50,100,300]' --unlabeled_sizes='[0,500]' --train.state_keys=observation.state \\
-        --output_dir=benchmarks/semi_supervised --train.cache_dir=/work/data/s5/cache --train.torch_threads=1
+        --sizes='[25,100]' --unlabeled_sizes='[0,500]' --self_training.source=task \\
+        --train.state_keys=observation.state --output_dir=/work/data/s5/semi \\
+        --train.cache_dir=/work/data/s5/cache --train.torch_threads=1
 
 Resumable: each (method, size, seed) writes ``runs/<method>[+state]_n<N>_s<seed>.json`` when done and
 is skipped on a rerun; ``learning_curve.csv`` and ``learning_curve.png`` are rewritten from all runs.

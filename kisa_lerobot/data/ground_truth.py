@@ -110,14 +110,18 @@ def _segments_from_columns(keyframe: np.ndarray, skill: np.ndarray) -> tuple[Seg
     return segs
 
 
+def _reads_columns(features, from_rows: bool) -> bool:
+    """Whether ``read_annotations`` takes the labels from our columns (present, and not ``from_rows``)."""
+    return not from_rows and all(k in features for k in (KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE))
+
+
 def reads_rows(dataset, from_rows: bool = False) -> bool:
     """Whether ``read_annotations`` takes this dataset's labels from its subtask rows (it has no
     columns of ours, or ``from_rows``): only then do the rows' words have to name library skills."""
     from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
     features = dataset.meta.features
-    has_columns = not from_rows and all(k in features for k in (KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE))
-    return not has_columns and LANGUAGE_PERSISTENT in features
+    return not _reads_columns(features, from_rows) and LANGUAGE_PERSISTENT in features
 
 
 def read_annotations(
@@ -136,7 +140,7 @@ def read_annotations(
     from lerobot.datasets.language import LANGUAGE_PERSISTENT
 
     features = dataset.meta.features
-    has_columns = not from_rows and all(k in features for k in (KEYFRAME, SKILL_INDEX, SKILL_CONFIDENCE))
+    has_columns = _reads_columns(features, from_rows)
     has_language = LANGUAGE_PERSISTENT in features
     if not has_columns and not has_language:
         raise NoAnnotationsError(

@@ -222,12 +222,14 @@ def self_train_refiner(
     done = {e.episode_index for e in task_labelled}
     pool = [e for e in unlabelled if e.episode_index not in done]
     rounds = [{"round": 0, "pseudo_episodes": 0, "threshold": None, "val_score": best.info["val_score"]}]
+    kept_round = 0
     for r in range(1, config.rounds + 1):
         if r > 1 and not pool:  # everything was task-labelled: another round would refit the same set
             break
         bar = config.min_score if config.min_score is not None else (1.0 + best.info["val_score"]) / 2
         threshold = confidence_threshold(best, val, bar)
-        pseudo = [*task_labelled, *pseudo_label(best, pool, threshold)]
+        confident = pseudo_label(best, pool, threshold) if np.isfinite(threshold) else []
+        pseudo = [*task_labelled, *confident]
         entry = {"round": r, "min_score": bar, "threshold": threshold if np.isfinite(threshold) else None}
         entry["pseudo_episodes"] = len(pseudo)
         entry["task_labelled"] = len(task_labelled)
@@ -258,13 +260,13 @@ def self_train_refiner(
         )
         if not entry["kept"]:
             break
-        best = fitted
+        best, kept_round = fitted, r
     best.info["self_training"] = {
         "unlabelled_episodes": len(unlabelled),
         "min_score": config.min_score,
         "source": config.source,
         "pseudo_boundaries": config.pseudo_boundaries,
         "rounds": rounds,
-        "kept_round": max((e["round"] for e in rounds if e.get("kept", e["round"] == 0)), default=0),
+        "kept_round": kept_round,
     }
     return best

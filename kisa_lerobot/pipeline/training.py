@@ -561,14 +561,17 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
     ds = open_dataset(cfg.repo_id, root=cfg.dataset_root)
     val_ds = open_dataset(None, root=cfg.val_root) if cfg.val_root else ds
     given = SkillLibrary.load(cfg.skill_library) if cfg.skill_library else None
+    known = given  # the library, once it can be read (read_annotations names a missing one better)
+    if known is None and (Path(ds.root) / SKILLS_META_FILE).is_file():
+        known = read_skill_library(ds.root)
     mapping = None
     row_sources = [d for d in ([ds] if val_ds is ds else [ds, val_ds]) if reads_rows(d)]
-    if row_sources and (given is not None or (Path(ds.root) / SKILLS_META_FILE).is_file()):
+    if row_sources and known is not None:
         counts = sum((subtask_text_counts(d) for d in row_sources), Counter())
-        mapping = map_subtask_texts(counts, given or read_skill_library(ds.root), text_encoder, cfg.labels)
+        mapping = map_subtask_texts(counts, known, text_encoder, cfg.labels)
     text_map = mapping.skills if mapping is not None else None
-    truth = read_annotations(ds, given, text_map=text_map)  # NoAnnotationsError first: the clearer message
-    library = given if given is not None else read_skill_library(ds.root)
+    truth = read_annotations(ds, known, text_map=text_map)  # NoAnnotationsError first: the clearer message
+    library = known if known is not None else read_skill_library(ds.root)
     if cfg.val_root:
         val_truth = read_annotations(val_ds, library, text_map=text_map)
         if given is None:
