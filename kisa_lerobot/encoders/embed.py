@@ -14,6 +14,7 @@ A/B is in docs/results.md).
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -23,6 +24,9 @@ from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.encoders.base import NonFiniteEmbeddingError, VisionEncoder
 from kisa_lerobot.encoders.cache import CacheKey, EmbeddingCache, dataset_fingerprint
 from kisa_lerobot.encoders.sampling import EmptyEpisodeError, FrameSampling
+
+if TYPE_CHECKING:
+    from kisa_lerobot.encoders.augment import FrameAugmentation
 
 
 def _episode_length(dataset, episode_index: int) -> int:
@@ -55,15 +59,19 @@ def embed_dataset_episodes(
     episodes: list[int] | None = None,
     batch_size: int = 64,
     progress: bool = True,
+    augmentation: FrameAugmentation | None = None,
 ) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
     """Yield `(episode_index, indices, embeddings)` per episode, in the order of `episodes`.
 
     `indices`: int64 [T'] native frame indices that were encoded (see `FrameSampling`);
     `embeddings`: float32 [T', dim x number of cameras in `camera_key`]. `cache=None` disables caching.
+    `augmentation`: embed that augmented view of the frames instead (cached under its own key).
     """
     cams = split_camera_key(camera_key)
     streams = [
-        _embed_camera(dataset, vision_encoder, cam, sampling, cache, episodes, batch_size, progress)
+        _embed_camera(
+            dataset, vision_encoder, cam, sampling, cache, episodes, batch_size, progress, augmentation
+        )
         for cam in cams
     ]
     if len(streams) == 1:
@@ -85,6 +93,7 @@ def _embed_camera(
     episodes: list[int] | None,
     batch_size: int,
     progress: bool,
+    augmentation: FrameAugmentation | None = None,
 ) -> Iterator[tuple[int, np.ndarray, torch.Tensor]]:
     from kisa_lerobot.data.dataset_io import camera_keys, iter_frame_chunks
 
@@ -102,8 +111,10 @@ def _embed_camera(
 
     fingerprint = dataset_fingerprint(dataset) if cache is not None else ""
 
+    encoder_id = vision_encoder.name if augmentation is None else f"{vision_encoder.name}|{augmentation.id}"
+
     def key(e: int) -> CacheKey:
-        return CacheKey(fingerprint, e, camera_key, vision_encoder.name, sampling.id)
+        return CacheKey(fingerprint, e, camera_key, encoder_id, sampling.id)
 
     plan: dict[int, np.ndarray] = {}
     for e in wanted:
@@ -115,7 +126,8 @@ def _embed_camera(
     # only existence is checked up front; hits are read one at a time so memory stays flat
     in_cache = {e: cache is not None and cache.path(key(e)).is_file() for e in wanted}
 
-    bar = tqdm(wanted, desc=f"Embedding {camera_key}", unit="ep", disable=not progress, leave=False)
+    desc = f"Embedding {camera_key}" + ("" if augmentation is None else f" ({augmentation.id})")
+    bar = tqdm(wanted, desc=desc, unit="ep", disable=not progress, leave=False)
     for e in bar:
         indices = plan[e]
         if in_cache[e]:
@@ -133,6 +145,8 @@ def _embed_camera(
             # only the sampled frames are decoded into memory, a few batches at a time (whole batches,
             # so the encoder sees the batches it would see for the episode at once)
             chunks = iter_frame_chunks(dataset, e, camera_key, indices, chunk=4 * batch_size)
+            if augmentation is not None:
+                chunks = (augmentation(c, e, camera_key) for c in chunks)
             emb = torch.cat([vision_encoder.encode_frames(c, batch_size=batch_size) for c in chunks])
         except NonFiniteEmbeddingError as err:
             raise NonFiniteEmbeddingError(f"episode {e} of {dataset.meta.repo_id}: {err}") from None

@@ -95,9 +95,11 @@ def load_labelled_episodes(
     episodes: list[int] | None = None,
     progress: bool = True,
     state_keys: str | None = None,
+    augmentation=None,
 ) -> list[LabelledEpisode]:
     """Embed (or read from ``cache``) the given episodes and pair them with their ground truth;
-    with ``state_keys`` also read those float features at the sampled frames (``states``).
+    with ``state_keys`` also read those float features at the sampled frames (``states``); with
+    ``augmentation`` (an ``encoders.augment.FrameAugmentation``) that view of the frames.
 
     Episodes with frames of unknown skill or fewer than 2 sampled frames cannot be trained on; they
     are skipped with a warning (the count is logged).
@@ -111,7 +113,14 @@ def load_labelled_episodes(
     states = episode_states(dataset, state_keys, wanted) if state_keys else {}  # before any decoding
     out, skipped = [], []
     stream = embed_dataset_episodes(
-        dataset, vision_encoder, camera_key, sampling, cache, episodes=wanted, progress=progress
+        dataset,
+        vision_encoder,
+        camera_key,
+        sampling,
+        cache,
+        episodes=wanted,
+        progress=progress,
+        augmentation=augmentation,
     )
     for ep_idx, indices, emb in stream:
         check_finite_embeddings(emb, ep_idx, dataset.repo_id)

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from kisa_lerobot.cli import ConfigError, OutputExistsError
 from kisa_lerobot.data.ground_truth import NoAnnotationsError
+from kisa_lerobot.encoders.augment import AugmentConfig
 from kisa_lerobot.metrics import aggregate, selection_score
 from kisa_lerobot.model.batch import EpisodeBatch, episode_batch
 from kisa_lerobot.model.chain_alignment import DurationPrior
@@ -453,6 +454,9 @@ class TrainConfig:
     self_training: SelfTrainingConfig = field(default_factory=SelfTrainingConfig)
     # one camera, or several joined with '+' (their embeddings are concatenated per frame)
     camera_key: str = "observation.images.static+observation.images.gripper"
+    # augmented views of every training episode join training (embedded once, cached per view);
+    # see kisa_lerobot.encoders.augment
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
     # skill library JSON; default: the dataset's meta/skills.json (needed for datasets labelled only
     # with language_persistent subtask rows by other tools)
     skill_library: str | None = None
@@ -598,6 +602,20 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
         cfg.loop.progress,
         cfg.state_keys,
     )
+    plain = len(train)
+    for v in range(cfg.augment.views):  # the same episodes and labels, another look
+        train += load_labelled_episodes(
+            ds,
+            truth,
+            vision_encoder,
+            cfg.camera_key,
+            sampling,
+            cache,
+            [e.episode_index for e in train[:plain]],
+            cfg.loop.progress,
+            cfg.state_keys,
+            augmentation=cfg.augment.view(v),
+        )
     val = load_labelled_episodes(
         val_ds,
         val_truth,
@@ -635,6 +653,12 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
         info["label_mapping"] = mapping.summary()
     if cfg.unlabeled_root:
         info["unlabeled_root"] = str(Path(cfg.unlabeled_root).resolve())
+    if cfg.augment.views:
+        info["augment"] = {
+            **asdict(cfg.augment),
+            "plain_episodes": plain,
+            "augmented_episodes": len(train) - plain,
+        }
     return PreparedData(train, val, library, text, info, state_stats, unlabelled)
 
 

@@ -28,6 +28,8 @@ NAMES = {
     "camera": {"camera_dpos", "camera_dangle"},
     "placement": {"state"},
     "all": APPEARANCE | {"geometry", "state"},
+    "training": {"block_rgb", "desk_rgb", "drawer_rgb", "cabinet_rgb", "light_diffuse", "ambient"}
+    | {"geometry", "state"},
 }
 
 
@@ -66,6 +68,28 @@ def test_each_level_changes_what_it_names_and_nothing_else():
         assert changed == names, level
     with pytest.raises(ValueError, match="variation level"):
         variation_level("shades+sparkles")
+
+
+def test_the_training_level_shares_no_value_with_the_test_looks():
+    """Training demos under `training` vary, yet L1 (`all`) stays unseen: no colour, size or light
+    level of it is drawn by any other level or is the training look."""
+    train, test = LEVELS["training"], LEVELS["all"]
+    plain = DEFAULT_APPEARANCE
+    for block, pool in train.block_colors.items():
+        assert not set(pool) & (set(test.block_colors[block]) | {plain.block_rgb[block]}), block
+    for name, default in (
+        ("desk", plain.desk_rgb),
+        ("drawer", plain.drawer_rgb),
+        ("cabinet", plain.cabinet_rgb),
+    ):
+        pool = getattr(train, f"{name}_colors")
+        assert pool and not set(pool) & (set(getattr(test, f"{name}_colors")) | {default}), name
+    assert not set(train.block_sizes) & (set(test.block_sizes) | {BlockGeometry().size})
+    assert train.block_shapes is None and train.textures is None  # cylinders and textures are L1's
+    for name, default in (("light_intensity", plain.light_diffuse), ("ambient", plain.ambient)):
+        (lo, hi), (tlo, thi) = getattr(train, name), getattr(test, name)
+        assert lo > max(thi, default) or hi < min(tlo, default), name
+    assert not train.camera_pos_jitter and train.place_bands is None
 
 
 def test_appearance_levels_leave_the_physics_bit_identical():

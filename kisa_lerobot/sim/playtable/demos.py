@@ -112,8 +112,9 @@ class DemoConfig:
     held_out: str = "exclude"
     variation: str = "none"
     """Scene variation level (variation.LEVELS: none, shades, colors, shapes, furniture, lighting,
-    camera, placement, all; several joined by "+"), drawn per episode from its seed and recorded in
-    meta/playtable_scene.json and per episode in meta/playtable_episodes.json."""
+    camera, placement, all; several joined by "+"; `training` for training demos that vary in looks
+    no test level draws), drawn per episode from its seed and recorded in meta/playtable_scene.json
+    and per episode in meta/playtable_episodes.json."""
     embodiment: str = "hand"
     """The hand and static camera (embodiments.EMBODIMENTS: "hand", the training one, or "arm");
     recorded as the dataset's robot_type (playtable_<name>)."""

@@ -7,7 +7,8 @@ from its own generator, seeded from the reset seed apart from the env's main gen
 appearance level the same seed gives the same start placements, expert motions and physics as the
 training look, only rendered differently; `shapes` changes the blocks' geometry and `placement` the
 start poses, and nothing else. Levels combine with "+" (`shades+lighting`); `all` is every factor
-at once (the L1 split of the generalisation study).
+at once (the L1 split of the generalisation study). `training` draws from pools disjoint from all
+of them, for training demos that vary without showing L1's looks.
 
 Every pool below avoids the training look on purpose (the training split is generated with
 `none`): shades are other reds / blues / pinks than the training ones, `colors` paints each block
@@ -178,6 +179,26 @@ for _name, _var in LEVELS.items():
     if _var is not None:
         _all = combine(_all, _var)
 LEVELS["all"] = _all
+
+# Looks for the *training* demos (issue 32): every value lies outside both the training look and
+# every pool above, so a model trained with it still meets L1 (`all`) unseen. Block shades stay
+# recognisably red / blue / pink (the skill names depend on them), the furniture stays plain
+# (the checker and grain textures are L1's), the light only brighter than L1's range, the blocks
+# boxes of sizes L1 never draws; camera and placement stay the training ones (their L1 pools are
+# ranges around them).
+LEVELS["training"] = SceneVariation(
+    block_colors={
+        "red": ((0.78, 0.0, 0.12), (0.95, 0.28, 0.22), (0.66, 0.12, 0.08)),
+        "blue": ((0.12, 0.25, 0.75), (0.2, 0.38, 0.62), (0.05, 0.15, 0.98)),
+        "pink": ((0.92, 0.4, 0.85), (1.0, 0.68, 0.78), (0.88, 0.5, 0.68)),
+    },
+    block_sizes=(0.046, 0.054),
+    desk_colors=((0.5, 0.45, 0.36), (0.62, 0.5, 0.48), (0.45, 0.5, 0.4)),
+    drawer_colors=((0.45, 0.36, 0.3), (0.26, 0.3, 0.36)),
+    cabinet_colors=((0.52, 0.42, 0.36), (0.32, 0.3, 0.22)),
+    light_intensity=(1.02, 1.12),
+    ambient=(0.51, 0.56),
+)
 
 
 def variation_level(name: str) -> SceneVariation:
