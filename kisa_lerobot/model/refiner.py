@@ -40,6 +40,8 @@ class RefinerConfig:
     state_windows:       with a state stream, its change over these many sampled frames back and
                          ahead is fed too (``TemporalConfig.state_windows``); [] = none.
     heights:             keyframe-probability floors of the "peaks" rule tried on validation.
+    center_frames:       subtract each episode's mean frame embedding (``TemporalConfig.center_frames``):
+                         a look that shifts a whole episode cancels out.
     min_runs:            shortest runs of the "runs" rule tried on validation (sampled frames).
     min_distance:        minimum sampled frames between two keyframes of the "peaks" rule.
     The best of all those rules on validation is stored with the weights.
@@ -61,6 +63,7 @@ class RefinerConfig:
     keyframe_weight: float = 1.0
     keyframe_pos_weight: float = 5.0
     state_windows: list[int] = field(default_factory=lambda: [3, 10])
+    center_frames: bool = False
     heights: list[float] = field(default_factory=lambda: [0.3, 0.4, 0.5, 0.6, 0.7])
     min_runs: list[int] = field(default_factory=lambda: [2, 3, 5])
     min_distance: int = 2
@@ -119,6 +122,7 @@ def refiner_temporal_config(
         state_dim=state_dim,
         causal=False,
         state_windows=list(config.state_windows) if state_dim else [],
+        center_frames=config.center_frames,
     )
 
 

@@ -81,6 +81,9 @@ class TemporalConfig:
     # bidirectional modules only: also feed the state's change over these many frames back and ahead,
     # s_i - s_{i-k} and s_{i+k} - s_i (clamped at the episode's ends)
     state_windows: list[int] = field(default_factory=list)
+    # bidirectional modules only: subtract the episode's mean frame embedding from every frame, so a
+    # look that shifts the whole episode's embeddings (lighting, furniture colours) cancels out
+    center_frames: bool = False
 
     def __post_init__(self) -> None:
         for name in ("input_dim", "text_dim", "width", "ff_mult", "num_heads"):
@@ -104,6 +107,10 @@ class TemporalConfig:
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"TemporalConfig.dropout must be in [0, 1), got {self.dropout}.")
         self.state_windows = [int(k) for k in self.state_windows]
+        if self.center_frames and self.causal:
+            raise ValueError(
+                "TemporalConfig.center_frames reads the whole episode's mean: it needs causal=False."
+            )
         if self.state_windows and (self.causal or not self.state_dim or min(self.state_windows) < 1):
             raise ValueError(
                 "TemporalConfig.state_windows (frames >= 1) read later frames of the state: they need "
@@ -290,6 +297,8 @@ class TemporalModule(nn.Module):
             if prev is not None:
                 prev[1] = (prev[1] - self.state_mean) / self.state_std
         windows = self._state_windows(streams[1], lengths) if self.config.state_windows else []
+        if self.config.center_frames:
+            streams[0] = streams[0] - self._episode_mean(streams[0], lengths)
         if self.config.motion:
             streams = [
                 torch.cat([t, torch.diff(t, dim=1, prepend=t[:, :1] if prev is None else p)], dim=-1)
@@ -303,6 +312,17 @@ class TemporalModule(nn.Module):
         if self.mlp is not None:
             return self.mlp(h)
         return h + sinusoidal_encoding(positions, self.config.width, self.config.max_period).to(h.dtype)
+
+    @staticmethod
+    def _episode_mean(frames: Tensor, lengths: Tensor | None) -> Tensor:
+        """[B, 1, D] mean of each row's valid frames (padding never counts)."""
+        if lengths is None:
+            return frames.mean(dim=1, keepdim=True)
+        valid = (torch.arange(frames.shape[1], device=frames.device)[None] < lengths[:, None]).to(
+            frames.dtype
+        )
+        total = (frames * valid[..., None]).sum(dim=1, keepdim=True)
+        return total / valid.sum(dim=1).clamp(min=1)[:, None, None]
 
     def _state_windows(self, state: Tensor, lengths: Tensor | None) -> list[Tensor]:
         """``s_i - s_{i-k}`` and ``s_{i+k} - s_i`` for every window ``k``, indices clamped to each

@@ -135,3 +135,26 @@ def test_the_state_stream_changes_the_output_and_is_normalised():
         torch.testing.assert_close(shifted, m(x), rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match=r"\[B, T, 24 \+ 5 state features\]"):
         m(torch.zeros(1, 3, 24))
+
+
+def test_centred_frames_cancel_a_look_that_shifts_the_whole_episode():
+    """With center_frames (bidirectional only) an offset added to every frame of an episode, as a
+    new lighting would, leaves the outputs unchanged, padded or not; without it they move."""
+    torch.manual_seed(0)
+    kw = dict(input_dim=24, text_dim=16, num_layers=1, num_heads=4, width=32, motion=True, causal=False)
+    centred = TemporalModule(TemporalConfig(**kw, center_frames=True)).eval()
+    torch.manual_seed(0)
+    plain = TemporalModule(TemporalConfig(**kw)).eval()
+    g = torch.Generator().manual_seed(5)
+    a, b = torch.randn(20, 24, generator=g), torch.randn(7, 24, generator=g)
+    shift = 2.0 * torch.randn(24, generator=g)
+    x = torch.zeros(2, 20, 24)
+    x[0], x[1, :7], x[1, 7:] = a, b, 1e3  # garbage in the padding must not enter the mean
+    pad = torch.arange(20)[None] >= torch.tensor([20, 7])[:, None]
+    with torch.no_grad():
+        v, moved = centred(x, pad), centred(torch.stack([a + shift, x[1]]), pad)
+        torch.testing.assert_close(v[0], moved[0], rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(v[1, :7], centred((b + shift)[None])[0], rtol=1e-4, atol=1e-4)
+        assert (plain(a[None]) - plain((a + shift)[None])).abs().max() > 1e-2
+    with pytest.raises(ValueError, match="center_frames"):
+        TemporalConfig(input_dim=24, center_frames=True)
