@@ -116,7 +116,10 @@ STATE_SUFFIX = "+state"  # runs whose KISA / probe also read the robot state (--
 # refiner runs self-trained on that many unlabelled demos: refiner+state+u500 (its own confident
 # labels), refiner+state+t500 (task-listing episodes labelled by KISA aligned to the task)
 UNLABELLED_TAGS = {"refiner": "u", "task": "t"}
-RUN_NAME = re.compile(r"^(?P<base>[a-z]+)(?P<state>\+state)?(?:\+(?P<tag>[ut])(?P<u>\d+))?$")
+# ... and refiner+state+aug1: trained with one augmented view of every labelled demo (--train.augment)
+RUN_NAME = re.compile(
+    r"^(?P<base>[a-z]+)(?P<state>\+state)?(?:\+aug(?P<aug>\d+))?(?:\+(?P<tag>[ut])(?P<u>\d+))?$"
+)
 REPORTED = ("strict_f1_100", "f1_100", "strict_mae_100", "mae_100", "number_error", "top1", "mirror_error")
 
 
@@ -158,6 +161,14 @@ def split_name(name: str) -> tuple[str, bool, int, str | None]:
     return m["base"], bool(m["state"]), int(m["u"] or 0), source
 
 
+def augmented_views(name: str) -> int:
+    """Augmented views of every labelled demo a run trained with (``+aug<V>``; 0 = none)."""
+    m = RUN_NAME.match(name)
+    if m is None:
+        raise ValueError(f"{name!r} is not a learning-curve run name")
+    return int(m["aug"] or 0)
+
+
 def _rows(preds, episodes, mirror_of, with_skills=True) -> list[dict]:
     return [
         prediction_metrics(p, e.truth, with_skills, mirror_of) for p, e in zip(preds, episodes, strict=True)
@@ -172,7 +183,7 @@ def _score(rows) -> float:
     return selection_score(_means(rows))
 
 
-def load_split(root: str, cfg: TrainConfig, vision, library, limit: int | None = None):
+def load_split(root: str, cfg: TrainConfig, vision, library, limit: int | None = None, augmentation=None):
     from kisa_lerobot.data import open_dataset, read_annotations
     from kisa_lerobot.encoders.cache import EmbeddingCache
     from kisa_lerobot.encoders.sampling import FrameSampling
@@ -184,7 +195,16 @@ def load_split(root: str, cfg: TrainConfig, vision, library, limit: int | None =
     sampling = FrameSampling(stride=cfg.stride, num_frames=cfg.num_frames)
     cache = EmbeddingCache(cfg.cache_dir) if cfg.cache_dir else None
     eps = load_labelled_episodes(
-        ds, truth, vision, cfg.camera_key, sampling, cache, ids, cfg.loop.progress, cfg.state_keys
+        ds,
+        truth,
+        vision,
+        cfg.camera_key,
+        sampling,
+        cache,
+        ids,
+        cfg.loop.progress,
+        cfg.state_keys,
+        augmentation,
     )
     tasks = {e["episode_index"]: len(e["tasks"]) for e in _playtable_meta(ds.root)}
     return ds, eps, tasks
@@ -361,11 +381,18 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
         state_stats = {"mean": mean.tolist(), "std": std.tolist()}
 
     need = max(cfg.sizes)
-    train_all = []
+    views = cfg.train.augment.views  # augmented views (kisa-train --augment): the refiner method uses them
+    train_all, views_all = [], [[] for _ in range(views)]
     for root in cfg.train_roots:
         if len(train_all) >= need:
             break
-        train_all += load_split(root, cfg.train, vision, library, need - len(train_all))[1]
+        limit = need - len(train_all)
+        train_all += load_split(root, cfg.train, vision, library, limit)[1]
+        if "refiner" in cfg.methods:
+            for v in range(views):
+                views_all[v] += load_split(
+                    root, cfg.train, vision, library, limit, cfg.train.augment.view(v)
+                )[1]
     _, val, _ = load_split(cfg.val_root, cfg.train, vision, library)
     _, test, tasks = load_split(cfg.test_root, cfg.train, vision, library)
     long_ids = {e for e, n in tasks.items() if n >= cfg.long_chain_min_tasks}
@@ -383,14 +410,16 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
             for seed in cfg.seeds:
                 reads_state = cfg.train.state_keys and method not in ("ft", *UNSUPERVISED)
                 tag = f"+{UNLABELLED_TAGS[cfg.self_training.source]}{u}" if u else ""
-                name = method + (STATE_SUFFIX if reads_state else "") + tag
+                aug = views if method == "refiner" else 0
+                name = method + (STATE_SUFFIX if reads_state else "") + (f"+aug{aug}" if aug else "") + tag
                 path = out / "runs" / f"{name}_n{n}_s{seed}.json"
                 if path.is_file():
                     continue
                 c0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+                labelled = train_all[:n] + [e for v in views_all[:aug] for e in v[:n]]
                 result = run_method(
                     method,
-                    train_all[:n],
+                    labelled,
                     val,
                     test,
                     long_ids,
@@ -412,6 +441,7 @@ def run_curve(cfg: CurveConfig, vision=None, text_encoder=None) -> Path:
                     val_episodes=len(val),
                     test_episodes=len(test),
                     long_test_episodes=len(long_ids),
+                    augmented_views=aug,
                     wall_s=time.perf_counter() - w0,
                     cpu_s=(c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime),
                     state_keys=cfg.train.state_keys,
@@ -500,7 +530,9 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    unlabelled = {split_name(r["method"])[2:] for r in runs} - {(0, None)}
+    extras = sorted(
+        {(*split_name(r["method"])[2:], augmented_views(r["method"])) for r in runs} - {(0, None, 0)}
+    )
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), dpi=110)
     for ax, key, target, title in (
         (axes[0], "strict_f1_100", 0.90, "strict F1 @100"),
@@ -517,19 +549,25 @@ def write_outputs(out: Path) -> tuple[Path, Path]:
             ys = np.array([np.mean(pts[x]) for x in xs])
             es = np.array([np.std(pts[x]) for x in xs])
             base, state, u, source = split_name(method)
-            label = LABELS[base] + (" + robot state" if state else "")
+            aug = augmented_views(method)
+            label = (
+                LABELS[base]
+                + (" + robot state" if state else "")
+                + (f" + {aug} augmented views" if aug else "")
+            )
             how = "self-training" if source == "refiner" else "task-aligned labels + self-training"
             label += f" + {u} unlabelled ({how})" if u else ""
+            extra = (u, source, aug)
             ax.errorbar(
                 xs,
                 100 * ys,
                 yerr=100 * es,
-                marker="s" if u else "o",
+                marker="s" if u else ("^" if aug else "o"),
                 capsize=3,
                 label=label,
                 ls="--" if state else "-",
-                # a method and its + state run share a colour; each unlabelled size has its own
-                color=f"C{METHODS.index(base) if not u else len(METHODS) + sorted(unlabelled).index((u, source))}",
+                # a method and its + state run share a colour; each unlabelled size / augmentation its own
+                color=f"C{METHODS.index(base) if extra not in extras else len(METHODS) + extras.index(extra)}",
             )
         ax.axhline(100 * target, color="gray", ls="--", lw=1, label=f"target {100 * target:.0f} %")
         ax.set_xscale("log")

@@ -124,8 +124,23 @@ def test_learning_curve_on_tiny_counts(labelled, vision, text, tmp_path):
     assert (
         run["self_training"]["source"] == "task" and run["self_training"]["rounds"][1]["task_labelled"] == 2
     )
+    # one augmented view of every labelled demo: the refiner's run only, named and recorded
+    from kisa_lerobot.encoders.augment import AugmentConfig
+
+    lc.run_curve(
+        replace(
+            cfg, methods=["refiner", "probe"], sizes=[3], train=replace(tcfg, augment=AugmentConfig(views=1))
+        ),
+        vision,
+        text,
+    )
+    run = json.loads((out / "runs" / "refiner+aug1_n3_s0.json").read_text())
+    assert run["augmented_views"] == 1
+    assert not (out / "runs" / "probe+aug1_n3_s0.json").exists()
     assert lc.split_name("refiner+state+u500") == ("refiner", True, 500, "refiner")
     assert lc.split_name("refiner+t40") == ("refiner", False, 40, "task")
+    assert lc.split_name("refiner+state+aug2+t500") == ("refiner", True, 500, "task")
+    assert (lc.augmented_views("refiner+state+aug2+t500"), lc.augmented_views("refiner+state")) == (2, 0)
 
 
 def test_a_nested_flag_keeps_the_curve_defaults():
