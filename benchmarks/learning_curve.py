@@ -89,6 +89,7 @@ from kisa_lerobot.baselines.ft import FrameAligner, FTConfig
 from kisa_lerobot.baselines.kts import KTSConfig, kts_segment
 from kisa_lerobot.baselines.probe import ProbeConfig, SkillProbe
 from kisa_lerobot.baselines.uvd import UVDConfig, uvd_segment
+from kisa_lerobot.encoders.augment import AugmentConfig
 from kisa_lerobot.metrics import aggregate, mirror_partners, selection_score
 from kisa_lerobot.model.refiner import RefinerConfig
 from kisa_lerobot.pipeline.predict import (
@@ -124,9 +125,10 @@ REPORTED = ("strict_f1_100", "f1_100", "strict_mae_100", "mae_100", "number_erro
 
 
 def _default_train() -> TrainConfig:
-    """kisa-train's defaults (the best measured library-wide settings), vision only: the curve's
-    ``+state`` runs add ``--train.state_keys=observation.state``; no intermediate checkpoints."""
-    return TrainConfig(state_keys=None, loop=LoopConfig(save_every=10**9))
+    """kisa-train's defaults (the best measured library-wide settings), vision only and without
+    augmented views: the curve's ``+state`` runs add ``--train.state_keys=observation.state``, its
+    ``+aug1`` runs ``--train.augment.views=1``; no intermediate checkpoints."""
+    return TrainConfig(state_keys=None, augment=AugmentConfig(views=0), loop=LoopConfig(save_every=10**9))
 
 
 @dataclass

@@ -24,9 +24,12 @@ import torch
 @dataclass
 class AugmentConfig:
     """``--augment.*``: augmented copies of every training episode (the validation split stays
-    plain, so early stopping and the peak search score the real looks)."""
+    plain, so early stopping and the peak search score the real looks). One view is kisa-train's
+    default: measured on unseen looks and another hand it names more segments right at no cost in
+    the training look (docs/results.md, issue 32); ``--augment.views=0`` trains on the plain frames
+    only (the paper), at the cost of one fewer embedding pass over the training episodes."""
 
-    views: int = 0  # augmented copies of each training episode, embedded once and cached; 0 = none
+    views: int = 1  # augmented copies of each training episode, embedded once and cached; 0 = none
     brightness: float = 0.3  # factor drawn from [1 - b, 1 + b]
     contrast: float = 0.3
     saturation: float = 0.3

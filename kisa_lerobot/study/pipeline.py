@@ -109,6 +109,7 @@ def stage_chains(r: Resolved, root: Path) -> Path:
 
 
 def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Path):
+    from kisa_lerobot.encoders.augment import AugmentConfig
     from kisa_lerobot.model.losses import library_wide_loss, paper_loss
     from kisa_lerobot.model.refiner import RefinerConfig
     from kisa_lerobot.pipeline.predict import PeakSearchConfig
@@ -135,6 +136,9 @@ def kisa_train_config(r: Resolved, demos: dict[str, Path], out: Path, cache: Pat
         # the chain alignment places the segments, so none is trained unless a method labels from the
         # whole library
         refiner=RefinerConfig(enabled=uses_library_wide_kisa(r)),
+        # the policy demos share one look: no augmented views (they would cost a second embedding
+        # pass of the labelled demos inside the presets' budgets for no gain in that look)
+        augment=AugmentConfig(views=0),
         loop=LoopConfig(
             steps=steps,
             batch_size=r.kisa_batch_size,

@@ -6,8 +6,9 @@ from __future__ import annotations
 
 def small_train_config(labelled_root, output_dir, cache_dir, steps=30, lr_schedule="constant", **kw):
     """A tiny KISA training with the paper's inputs and loss (one camera, no motion or state, history
-    and reversal negatives), no early stopping and no offline refiner, so that every loss term runs; kisa-train's own
+    and reversal negatives), no early stopping, no augmented views and no offline refiner, so that every loss term runs; kisa-train's own
     defaults are tested through its command line (test_training.py)."""
+    from kisa_lerobot.encoders.augment import AugmentConfig
     from kisa_lerobot.model.losses import LossConfig
     from kisa_lerobot.model.refiner import RefinerConfig
     from kisa_lerobot.pipeline.training import LoopConfig, TrainConfig
@@ -39,6 +40,7 @@ def small_train_config(labelled_root, output_dir, cache_dir, steps=30, lr_schedu
         state_keys=None,
         loss=LossConfig(),
         refiner=RefinerConfig(enabled=False),
+        augment=AugmentConfig(views=0),
         loop=loop,
         device="cpu",
     )

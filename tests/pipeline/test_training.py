@@ -121,8 +121,8 @@ def test_a_checkpoint_written_before_motion_existed_loads_without_it(trained, tm
 
 def test_kisa_train_defaults_are_the_library_wide_annotator(labelled, tmp_path):
     """``kisa-train`` with no settings but the data's: the robot state, the motion input, the loss
-    without history negatives, early stopping, the offline refiner, and a nested flag that keeps the
-    other defaults."""
+    without history negatives, early stopping, the offline refiner, one augmented view, and a nested
+    flag that keeps the other defaults."""
     from kisa_lerobot.commands import train
     from kisa_lerobot.model.losses import library_wide_loss
 
@@ -151,3 +151,4 @@ def test_kisa_train_defaults_are_the_library_wide_annotator(labelled, tmp_path):
     assert ckpt.temporal.motion and ckpt.temporal.width == 128
     assert ckpt.loss == library_wide_loss()
     assert ckpt.train["patience"] == 5 and ckpt.train["lr"] == 1e-3 and ckpt.train["batch_size"] == 16
+    assert ckpt.train["augment"]["views"] == 1  # one augmented view of every training episode
