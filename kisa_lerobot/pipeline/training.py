@@ -406,6 +406,8 @@ def load_finished(
         differ.append("refiner")
     if prev.train.get("unlabelled_episodes", 0) != unlabelled_episodes:
         differ.append("unlabelled_episodes")
+    if prev.train.get("augment") != template.train.get("augment"):
+        differ.append("augment")
     if differ:
         raise CheckpointMismatchError(
             f"{out_dir} holds a KISA training with other settings ({', '.join(differ)}); pass "

@@ -149,6 +149,11 @@ def test_eval_resumes_from_its_finished_trainings(labelled, test_split, vision, 
     other = replace(cfg, resume=True, train=replace(cfg.train, width=16))
     with pytest.raises(CheckpointMismatchError, match="kisa_seed0 holds a KISA training with other settings"):
         run_evaluation(other, vision, text)
+    from kisa_lerobot.encoders.augment import AugmentConfig
+
+    viewed = replace(cfg, resume=True, train=replace(cfg.train, augment=AugmentConfig(views=1)))
+    with pytest.raises(CheckpointMismatchError, match="other settings \\(.*augment"):
+        run_evaluation(viewed, vision, text)
 
 
 def test_command_configs_parse():
