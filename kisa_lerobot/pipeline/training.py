@@ -593,42 +593,27 @@ def prepare_training_data(cfg: TrainConfig, vision_encoder, text_encoder) -> Pre
         check_state_keys(val_ds, cfg.state_keys)
         mean, std = state_statistics(ds, cfg.state_keys)
         state_stats = {"mean": mean.tolist(), "std": std.tolist()}
-    train = load_labelled_episodes(
-        ds,
-        truth,
-        vision_encoder,
-        cfg.camera_key,
-        sampling,
-        cache,
-        train_ids,
-        cfg.loop.progress,
-        cfg.state_keys,
-    )
-    plain = len(train)
-    for v in range(cfg.augment.views):  # the same episodes and labels, another look
-        train += load_labelled_episodes(
-            ds,
-            truth,
+
+    def load(dataset, annotations, ids, augmentation=None):
+        return load_labelled_episodes(
+            dataset,
+            annotations,
             vision_encoder,
             cfg.camera_key,
             sampling,
             cache,
-            [e.episode_index for e in train[:plain]],
+            ids,
             cfg.loop.progress,
             cfg.state_keys,
-            augmentation=cfg.augment.view(v),
+            augmentation,
         )
-    val = load_labelled_episodes(
-        val_ds,
-        val_truth,
-        vision_encoder,
-        cfg.camera_key,
-        sampling,
-        cache,
-        val_ids,
-        cfg.loop.progress,
-        cfg.state_keys,
-    )
+
+    train = load(ds, truth, train_ids)
+    plain = len(train)
+    kept = [e.episode_index for e in train]  # episodes with unlabelled frames are skipped once
+    for v in range(cfg.augment.views):  # the same episodes and labels, another look
+        train += load(ds, truth, kept, cfg.augment.view(v))
+    val = load(val_ds, val_truth, val_ids)
     text = text_encoder.encode_texts(list(library.texts))
     unlabelled = []
     if cfg.unlabeled_root:
