@@ -7,7 +7,8 @@ the A/B already trains and evaluates those arms on the study's data; this reads 
 time per row) and writes the curve as a PNG and a CSV with one row per (mode, method, steps).
 
     .venv/bin/python benchmarks/plot_policy_steps.py \\
-        --ab_dir=outputs/lisa_kisa_study/standard/ab_policy_levers --out=docs/figures/policy_steps_curve
+        --ab_dir=outputs/lisa_kisa_study/standard/ab_policy_levers --out=docs/figures/policy_steps_curve \\
+        --arms=default,steps_x2,steps_x5
 """
 
 from __future__ import annotations
@@ -21,12 +22,13 @@ from collections import defaultdict
 from pathlib import Path
 
 
-def curve_rows(ab_dir: Path) -> list[dict]:
+def curve_rows(ab_dir: Path, arms: list[str] | None = None) -> list[dict]:
+    """One row per (mode, method, arm) of the A/B; ``arms``: only those (None: every arm)."""
     budget = json.loads((ab_dir / "budget.json").read_text())
     rows = []
     for r in csv.DictReader((ab_dir / "results.csv").open()):
         method, _, arm = r["method"].partition(":")
-        if r["method"] not in budget:
+        if r["method"] not in budget or (arms is not None and arm not in arms):
             continue
         rows.append(
             {
@@ -81,8 +83,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ab_dir", type=Path, required=True, help="the A/B's folder (ab_policy_levers)")
     ap.add_argument("--out", type=Path, required=True, help="output stem: OUT.png and OUT.csv")
+    ap.add_argument(
+        "--arms",
+        default=None,
+        help="comma-separated arms to plot, those that differ only in steps (default: every arm)",
+    )
     args = ap.parse_args()
-    rows = curve_rows(args.ab_dir)
+    rows = curve_rows(args.ab_dir, args.arms.split(",") if args.arms else None)
     if not rows:
         raise SystemExit(f"no arm of {args.ab_dir / 'results.csv'} is in its budget.json: rerun the A/B")
     out_csv = args.out.with_suffix(".csv")

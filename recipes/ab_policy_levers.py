@@ -6,7 +6,9 @@ budget, beside a finished study on the same data.
 
 Each arm is the study's LCBC and LISA+GT (``--ab_methods``) with lerobot-train flags added, or a
 training budget scaled (``steps``: a cheaper step buys more in the same wall time); ``default`` is
-the study's own runs. The study's stages run in the same ``output_dir`` (demos, chains, policy data:
+the study's own runs. Arms are relative to the preset's settings: the docs/results.md A/Bs of
+2026-12-23/24 ran on the earlier standard preset (``--policy_d_model=128 --policy_batch_size=64
+--policy_steps=2000``). The study's stages run in the same ``output_dir`` (demos, chains, policy data:
 a finished ``train_lisa_kisa.py`` run with the same flags is reused), every arm is trained once per
 policy seed and evaluated on the study's chains in its instruction modes. Writes
 ``<output_dir>/ab_policy_levers/results.{md,csv,png}`` with each arm's training wall time.
@@ -38,6 +40,9 @@ ARMS: dict[str, Arm] = {
     "steps_x5": Arm(steps=5.0),
     # half the width: a step about half the cost, so twice the steps in about the same time
     "width64_steps_x2": Arm(("--policy.d_model=64",), steps=2.0),
+    # a quarter of the FLOPs per sample (the step is matmul-bound): twice the batch at 5x the steps,
+    # about the wall time of steps_x5 at the full width
+    "width64_batch128_steps_x5": Arm(("--policy.d_model=64", "--batch_size=128"), steps=5.0),
 }
 
 

@@ -10,6 +10,11 @@ windows by frame index from the dataset's state / action columns loaded once int
 (``kisa_lerobot.policy_common.windows``: the same windows and padding, at a small fraction of the
 cost). ``"delta_timestamps"`` is LeRobot's own per-sample window assembly.
 
+The defaults are the settings measured best for short CPU runs (docs/results.md); the paper's
+(``--policy.optimizer_lr=1e-4 --policy.lr_schedule=constant --policy.dropout=0.1
+--policy.action_history=true``, LISA also ``--policy.skill_predictor_lr=1e-5
+--policy.instruction_view=tokens``) are what the study's ``full`` preset passes.
+
 The schedule: ``constant`` (the paper) or ``cosine``, a decay over the whole run (``--steps``, which
 LeRobot hands the scheduler) to ``lr_final_ratio`` x the lr, after ``lr_warmup_steps`` of linear
 warm-up. Why offer it: on short CPU runs the decay is what turns a noisy fit into a usable low level
@@ -57,11 +62,13 @@ class HistoryWindowConfig:
     context_length: int = 10
     """Frames of (state, action) history the policy sees (the current frame included)."""
     d_model: int = 128
+    """Transformer width (the paper's 128)."""
     n_heads: int = 4
-    dropout: float = 0.1
-    action_history: bool = True
-    """Past actions as tokens of the decision transformer (paper). False = a state-only history window,
-    which avoids copying the previous action when demonstrations are few (the small study presets)."""
+    dropout: float = 0.0
+    """Transformer dropout (paper 0.1; short CPU runs fit better without)."""
+    action_history: bool = False
+    """Past actions as tokens of the decision transformer (paper: True). False (default) = a state-only
+    history window, which avoids copying the previous action when demonstrations are few."""
     window_loading: str = "memory"
     """How training batches get their history windows: 'memory' (the dataset's state / action columns
     loaded once into tensors, windows gathered by frame index in the preprocessor) or
@@ -86,12 +93,13 @@ class HistoryWindowConfig:
     """Gaussian noise added to the (normalised) state inputs in training only: robustness to the
     states a closed loop drifts into."""
 
-    optimizer_lr: float = 1e-4
-    """Adam lr of the policy (LISA: of its low level; the skill predictor has its own)."""
+    optimizer_lr: float = 3e-3
+    """Adam lr of the policy (LISA: of its low level; the skill predictor has its own). Paper 1e-4
+    constant; the default's 3e-3 with the cosine decay learns in the few thousand steps a CPU affords."""
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
-    lr_schedule: str = "constant"
-    """'constant' (paper) or 'cosine': decay over the run's --steps to lr_final_ratio x the lr."""
+    lr_schedule: str = "cosine"
+    """'cosine' (default): decay over the run's --steps to lr_final_ratio x the lr; 'constant' (paper)."""
     lr_warmup_steps: int = 0
     lr_final_ratio: float = 0.0
 

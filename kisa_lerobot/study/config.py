@@ -51,9 +51,12 @@ BASE: dict[str, Any] = dict(
     kisa_loss="library_wide",
     align_to_task=True,
     weak_ft_steps=300,
-    policy_seeds=3,
-    policy_steps=600,
-    policy_batch_size=64,
+    # one seed at ~7 epochs of the 100 demos rather than three at ~2: the training budget is what caps
+    # the policies (docs/results.md, issue 31), and 15 minutes on 2 cores buy one seed's worth
+    policy_seeds=1,
+    policy_steps=1200,
+    policy_batch_size=128,
+    policy_d_model=64,
     policy_lr=3e-3,
     skill_predictor_lr=1e-3,
     policy_window_loading="memory",
@@ -96,12 +99,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     # annotation settings in one table (aligned to the instruction, and the paper's library-wide one)
     "standard": dict(
         methods=ALL_METHODS,
-        instruction_modes=["subtask"],  # CALVIN's protocol
         labelled_episodes=300,  # what library-wide KISA gains most from (docs/results.md)
         labelled_val_episodes=40,
         policy_episodes=200,
         kisa_steps=1200,
-        policy_steps=2000,
+        policy_seeds=3,
+        policy_steps=4000,
         eval_chains=100,
         eval_envs=8,
     ),
@@ -125,11 +128,13 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_state_keys="none",
         kisa_loss="paper",
         weak_ft_steps=2000,
+        policy_seeds=3,
         policy_steps=20000,
         policy_batch_size=128,
+        policy_d_model=128,
         policy_lr=1e-4,
         skill_predictor_lr=1e-5,
-        policy_dropout=None,
+        policy_dropout=0.1,
         policy_lr_schedule="constant",
         policy_action_history=True,
         lisa_instruction_view="tokens",
@@ -145,8 +150,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 @dataclass
 class StudyConfig:
     preset: str = "quick"
-    """ci (the test), quick (the README's main job, minutes on 2 cores), standard (counts that separate
-    the methods, about an hour on 2 cores; both annotation settings) or full (paper-like counts)."""
+    """ci (the test), quick (the README's main job, one policy seed, about a quarter of an hour on 2
+    cores), standard (counts that separate the methods, 3 seeds, two to two and a half hours on 2 cores;
+    both annotation settings) or full (paper-like counts)."""
     output_dir: str | None = None
     """Default: outputs/lisa_kisa_study/<preset>."""
     seed: int = 0
@@ -224,6 +230,10 @@ class StudyConfig:
     policy_seeds: int | None = None
     policy_steps: int | None = None
     policy_batch_size: int | None = None
+    policy_d_model: int | None = None
+    """Transformer width of LCBC and both LISA levels (--policy.d_model; the paper's 128 in the full
+    preset). The step's cost is its matrix products, so half the width buys about three times the
+    samples in the same time."""
     policy_lr: float | None = None
     """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 3e-3, decayed, to learn in few steps)."""
     skill_predictor_lr: float | None = None
@@ -243,8 +253,8 @@ class StudyConfig:
     the policy data's columns held in memory; lerobot-train's own sampler shuffles uniformly over every
     frame) or 'delta_timestamps' (LeRobot's dataset assembles each sample's window)."""
     policy_dropout: float | None = None
-    """Transformer dropout of LCBC and LISA (the full preset: None, the policies' own 0.1, paper). The
-    small presets use 0, which their short runs fit better."""
+    """Transformer dropout of LCBC and LISA (the full preset: the paper's 0.1). The small presets use 0,
+    which their short runs fit better."""
     train_jobs: int | None = None
     train_num_workers: int | None = None
     eval_chains: int | None = None

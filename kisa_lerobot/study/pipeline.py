@@ -220,6 +220,7 @@ def stage_policies(
                 instruction_view=r.lisa_instruction_view,
                 dropout=r.policy_dropout,
                 lr_schedule=r.policy_lr_schedule,
+                d_model=r.policy_d_model,
                 extra_args=list(extra_args),
             )
             conf = {"command": run.command()[1:]}

@@ -61,21 +61,23 @@ class PolicyRun:
     log_freq: int = 50
     num_workers: int = 0
     lr: float | None = None
-    """Low-level / LCBC learning rate (None: the policy's default, paper 1e-4)."""
+    """Low-level / LCBC learning rate (None: the policy's default)."""
     skill_predictor_lr: float | None = None
-    """LISA's skill-predictor learning rate (None: the policy's default, paper 1e-5)."""
+    """LISA's skill-predictor learning rate (None: the policy's default)."""
     action_history: bool | None = None
-    """Past actions as decision-transformer tokens (None: the policy's default, True as in the paper)."""
+    """Past actions as decision-transformer tokens (None: the policy's default)."""
     instruction_view: str | None = None
     """What LISA's skill predictor reads of the instruction, 'tokens' or 'clauses' (None: the policy's
-    default, tokens as in the paper); LCBC always reads the pooled sentence embedding."""
+    default); LCBC always reads the pooled sentence embedding."""
     window_loading: str | None = None
     """--policy.window_loading: 'memory' (history windows gathered from in-memory columns) or
     'delta_timestamps' (LeRobot's dataset assembles them); None: the policy's default (memory)."""
     dropout: float | None = None
-    """Transformer dropout of the policy (None: the policy's default, 0.1 as in the paper)."""
+    """Transformer dropout of the policy (None: the policy's default)."""
     lr_schedule: str | None = None
-    """'constant' or 'cosine' (decay over --steps; None: the policy's default, constant as in the paper)."""
+    """'constant' or 'cosine' (decay over --steps; None: the policy's default)."""
+    d_model: int | None = None
+    """Transformer width of LCBC and both LISA levels (None: the policy's default)."""
     extra_args: list[str] = field(default_factory=list)
 
     @property
@@ -103,6 +105,8 @@ class PolicyRun:
             tuned.append(f"--policy.lr_schedule={self.lr_schedule}")
         if self.window_loading is not None:
             tuned.append(f"--policy.window_loading={self.window_loading}")
+        if self.d_model is not None:
+            tuned.append(f"--policy.d_model={self.d_model}")
         if self.num_workers > 0 and self.device == "cpu":
             # LeRobot's default "spawn" re-imports torch + LeRobot in every loader worker (tens of
             # seconds here); the CPU-only parent holds no CUDA state, so fork is safe and instant.

@@ -109,6 +109,10 @@ def chain_policy(instruction_view: str = "tokens"):
         fps=15.0,
         skill_predictor_lr=3e-3,
         instruction_view=instruction_view,
+        # the settings the toy's figures were measured with (the paper's), not the policy's defaults
+        optimizer_lr=1e-4,
+        dropout=0.1,
+        action_history=True,
     )
     return LISAPolicy(features_config(cfg))
 

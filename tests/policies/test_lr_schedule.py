@@ -37,7 +37,8 @@ def test_policy_configs_offer_constant_and_cosine():
     from lerobot_policy_lcbc import LCBCConfig
     from lerobot_policy_lisa import LISAConfig
 
-    assert LISAConfig().get_scheduler_preset() is None  # constant lr: the paper
+    assert LISAConfig(lr_schedule="constant").get_scheduler_preset() is None  # constant lr: the paper
+    assert isinstance(LISAConfig().get_scheduler_preset(), CosineOverRunSchedulerConfig)  # the default
     preset = LCBCConfig(lr_schedule="cosine", lr_warmup_steps=3, lr_final_ratio=0.2).get_scheduler_preset()
     assert isinstance(preset, CosineOverRunSchedulerConfig) and preset.type == "cosine_over_run"
     assert (preset.num_warmup_steps, preset.final_ratio) == (3, 0.2)

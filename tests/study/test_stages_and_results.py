@@ -107,9 +107,11 @@ def test_window_loading_and_learning_rate_flags(tmp_path):
         window_loading="memory",
         action_history=False,
         instruction_view="clauses",
+        d_model=64,
     )
     for flag in (
         "--policy.action_history=false",
+        "--policy.d_model=64",
         "--policy.instruction_view=clauses",
         "--policy.optimizer_lr=0.001",
         "--policy.skill_predictor_lr=0.0002",
@@ -140,13 +142,13 @@ def test_presets_override_one_base_and_flags_override_presets():
         resolve(StudyConfig(preset="ci", policy_steps=BASE["policy_steps"])).policy_steps
         == BASE["policy_steps"]
     )
-    assert resolve(StudyConfig(preset="full")).policy_dropout is None  # the policies' own default
+    assert resolve(StudyConfig(preset="full")).policy_dropout == 0.1  # the paper's
     with pytest.raises(ValueError, match="--preset must be one of"):
         resolve(StudyConfig(preset="huge"))
     # list fields: empty = the preset's; the standard preset tables both annotation settings
     standard = resolve(StudyConfig(preset="standard"))
     assert standard.methods[-2:] == ["lisa_weak_lib", "lisa_kisa_lib"]
-    assert standard.instruction_modes == ["subtask"]
+    assert standard.instruction_modes == ["subtask", "chain"] and standard.policy_seeds == 3
     assert resolve(StudyConfig(preset="standard", methods=["lcbc"])).methods == ["lcbc"]
     assert "lisa_kisa_lib" not in ci.methods and ci.instruction_modes == ["subtask", "chain"]
     with pytest.raises(ValueError, match="drop one of each pair"):  # both would label from the library

@@ -51,9 +51,9 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     low_level_instruction: bool = False
     """The low level also reads the pooled instruction embedding (a second prefix token), not only the
     skill; LISA's low level sees the skill only (paper)."""
-    instruction_view: str = "tokens"
+    instruction_view: str = "clauses"
     """What the skill predictor reads of the instruction: 'tokens' (MiniLM's per-token states, the
-    paper) or 'clauses' (one MiniLM sentence embedding per clause, split at ``clause_separator``): for
+    paper) or 'clauses' (default: one MiniLM sentence embedding per clause, split at ``clause_separator``): for
     chained instructions each clause then names its skill the same way in every chain, so the
     predictor only has to learn which clause is current."""
     clause_separator: str = DEFAULT_CLAUSE_SEPARATOR
@@ -90,8 +90,9 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     fps: float | None = None
     """Dataset frame rate, to align training decision points with the rollout's every-H-steps schedule."""
 
-    skill_predictor_lr: float = 1e-5
-    """Adam lr of the skill predictor (a param group beside the low level's optimizer_lr)."""
+    skill_predictor_lr: float = 1e-3
+    """Adam lr of the skill predictor (a param group beside the low level's optimizer_lr; paper 1e-5,
+    at which the high level barely moves in a few thousand steps)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
