@@ -17,6 +17,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import statistics
 from collections import defaultdict
 from pathlib import Path
@@ -46,6 +47,13 @@ def curve_rows(ab_dir: Path, arms: list[str] | None = None) -> list[dict]:
     return sorted(rows, key=lambda x: (x["instruction_mode"], x["method"], x["steps"]))
 
 
+def _family(arm: str) -> str:
+    """The settings an arm changes besides its steps (one curve each): ``width64_steps_x2`` ->
+    `` (width64)``; the study's own and pure step arms -> ``""``."""
+    rest = re.sub(r"_?steps_x[\d.]+$", "", arm)
+    return "" if rest in ("", "default") else f" ({rest})"
+
+
 def plot(rows: list[dict], png: Path) -> None:
     import matplotlib
 
@@ -58,7 +66,7 @@ def plot(rows: list[dict], png: Path) -> None:
         series = defaultdict(list)
         for r in rows:
             if r["instruction_mode"] == mode:
-                series[r["method"]].append(r)
+                series[r["method"] + _family(r["arm"])].append(r)
         for method, pts in series.items():
             ax.errorbar(
                 [p["steps"] for p in pts],
@@ -86,7 +94,8 @@ def main() -> None:
     ap.add_argument(
         "--arms",
         default=None,
-        help="comma-separated arms to plot, those that differ only in steps (default: every arm)",
+        help="comma-separated arms to plot (default: every arm); arms that change more than the steps "
+        "get a curve of their own",
     )
     args = ap.parse_args()
     rows = curve_rows(args.ab_dir, args.arms.split(",") if args.arms else None)
