@@ -166,7 +166,7 @@ class StudyConfig:
     """How evaluation instructs the policies; every checkpoint is evaluated in each mode, side by side:
     subtask (CALVIN's protocol: each subtask's instruction in turn, the policy reset at each) and chain
     (the whole chain's instruction once: the paper's "general instruction", as the demos are labelled).
-    Both in the held-out phrasings no demo contains. Empty: the preset's (both; standard: subtask)."""
+    Both in the held-out phrasings no demo contains. Empty: the preset's (both, in every preset)."""
     eval_seed: int = 1000
     device: str = "auto"
     """auto = CUDA when available (KISA and lerobot-train), else CPU; evaluation runs on CPU."""

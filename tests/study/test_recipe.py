@@ -138,8 +138,8 @@ def test_changed_config_is_refused(study_run):
 
 
 def test_standard_preset_on_tiny_counts_tables_both_annotation_settings(tmp_path):
-    """The standard preset's own settings (seven methods, subtask mode only, the annotators aligned to
-    the instruction and from the whole library) with the ci preset's counts."""
+    """The standard preset's own settings (seven methods, both instruction modes, the annotators aligned
+    to the instruction and from the whole library) with the ci preset's counts."""
     from kisa_lerobot.pipeline.checkpoint import REFINER_FILE
     from kisa_lerobot.study.config import ALL_METHODS, PRESETS
 
@@ -147,7 +147,7 @@ def test_standard_preset_on_tiny_counts_tables_both_annotation_settings(tmp_path
     root = tmp_path / "standard"
     run_recipe(root, *counts, preset="standard")
     md = (root / "results" / "results.md").read_text()
-    assert "(subtask mode)" in md and "(chain mode)" not in md
+    assert "(subtask mode)" in md and "(chain mode)" in md
     for label in (
         "LISA+KISA (aligned)",
         "LISA+KISA (library-wide, refined)",
@@ -155,7 +155,9 @@ def test_standard_preset_on_tiny_counts_tables_both_annotation_settings(tmp_path
     ):
         assert f"| {label} |" in md
     rows = list(csv.DictReader((root / "results" / "results.csv").open()))
-    assert [(r["instruction_mode"], r["method"]) for r in rows] == [("subtask", m) for m in ALL_METHODS]
+    assert [(r["instruction_mode"], r["method"]) for r in rows] == [
+        (mode, m) for mode in ("subtask", "chain") for m in ALL_METHODS
+    ]
     assert (root / "kisa" / "checkpoint" / REFINER_FILE).is_file()  # the library-wide labels are refined
     stages = {str(d.relative_to(root)) for d in _stage_dirs(root)}
     assert {f"policy_data/{v}" for v in ("ground_truth", "kisa", "weak", "kisa_lib", "weak_lib")} <= stages
