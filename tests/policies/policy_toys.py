@@ -10,6 +10,9 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from tqdm import tqdm
 
+PAPER_TRAINING = dict(optimizer_lr=1e-4, dropout=0.1, action_history=True)
+"""The paper's low-level settings, at which the toys' figures were measured (not the policies' defaults)."""
+
 INSTRUCTIONS = ("open the drawer", "push the red block to the left", "turn on the led", "lift the blue block")
 
 
@@ -109,10 +112,7 @@ def chain_policy(instruction_view: str = "tokens"):
         fps=15.0,
         skill_predictor_lr=3e-3,
         instruction_view=instruction_view,
-        # the settings the toy's figures were measured with (the paper's), not the policy's defaults
-        optimizer_lr=1e-4,
-        dropout=0.1,
-        action_history=True,
+        **PAPER_TRAINING,
     )
     return LISAPolicy(features_config(cfg))
 

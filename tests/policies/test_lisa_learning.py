@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from lerobot_policy_lisa import LISAConfig, LISAPolicy
 from policy_toys import (
+    PAPER_TRAINING,
     chain_accuracy,
     chain_batch,
     chain_policy,
@@ -24,10 +25,15 @@ def test_vq_uses_several_codes_for_distinct_behaviours(tmp_path):
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)
     # one frame of context: the behaviour must come from the code (an action history would reveal it)
-    # the paper's settings (its instruction tokens, lr, dropout), at which this toy was measured
-    paper = dict(instruction_view="tokens", optimizer_lr=1e-4, dropout=0.1, action_history=True)
     cfg = features_config(
-        LISAConfig(device="cpu", context_length=1, horizon=1, skill_predictor_lr=1e-4, **paper)
+        LISAConfig(
+            device="cpu",
+            context_length=1,
+            horizon=1,
+            skill_predictor_lr=1e-4,
+            instruction_view="tokens",  # the test reads the skill predictor over the instruction's tokens
+            **PAPER_TRAINING,
+        )
     )
     policy = LISAPolicy(cfg)
     infos = train_toy(policy, lambda: instruction_batch(32, window(policy), g)[0], steps=120)
