@@ -151,7 +151,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 class StudyConfig:
     preset: str = "quick"
     """ci (the test), quick (the README's main job, one policy seed, about a quarter of an hour on 2
-    cores), standard (counts that separate the methods, 3 seeds, two to two and a half hours on 2 cores;
+    cores), standard (counts that separate the methods, 3 seeds, about two hours on 2 cores;
     both annotation settings) or full (paper-like counts)."""
     output_dir: str | None = None
     """Default: outputs/lisa_kisa_study/<preset>."""
@@ -232,8 +232,8 @@ class StudyConfig:
     policy_batch_size: int | None = None
     policy_d_model: int | None = None
     """Transformer width of LCBC and both LISA levels (--policy.d_model; the paper's 128 in the full
-    preset). The step's cost is its matrix products, so half the width buys about three times the
-    samples in the same time."""
+    preset). The step's cost is its matrix products, which grow with the square of the width, so a
+    narrower model sees more samples in the same wall time."""
     policy_lr: float | None = None
     """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 3e-3, decayed, to learn in few steps)."""
     skill_predictor_lr: float | None = None
