@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from kisa_lerobot.data.output_lock import OutputBusyError, exclusive_output
 from kisa_lerobot.pipeline.annotate_job import AnnotateConfig, run
 from kisa_lerobot.pipeline.sharded_annotation import AnnotateShard
 
@@ -94,9 +95,30 @@ def test_a_sharded_run_in_a_process_of_another_hash_seed_writes_the_same_stats_b
     assert _files(tmp_path / "out") == _files(serial)
 
 
-def _run_as_group_leader(cfg: AnnotateConfig) -> None:
+def _run_as_group_leader(cfg: AnnotateConfig, running: Path) -> None:
+    """Run ``cfg`` in its own process group; rank 1 touches ``running`` and then hangs until killed,
+    so the kill lands while it runs however fast the machine is."""
     os.setpgrp()  # so the test can kill this run with everything it started
+    original = AnnotateShard.__call__
+
+    def hang_on_rank_1(self, rank, world_size):
+        if rank == 1:
+            running.touch()
+            time.sleep(3600)
+        return original(self, rank, world_size)
+
+    AnnotateShard.__call__ = hang_on_rank_1  # this forked child's class only
     run(cfg)
+
+
+def _wait_for_the_lock_to_go(out: Path, deadline: float) -> None:
+    while True:
+        try:
+            with exclusive_output(out):
+                return
+        except OutputBusyError:
+            assert time.monotonic() < deadline, "the killed run's processes kept the output lock"
+            time.sleep(0.05)
 
 
 def test_a_killed_rank_is_rerun_from_datatrove_markers_nothing_lost_or_doubled(
@@ -106,15 +128,16 @@ def test_a_killed_rank_is_rerun_from_datatrove_markers_nothing_lost_or_doubled(
     cfg = _config(trained, labelled, out, executor="local", workers=1, tasks=2)  # ranks 0, 1 in turn
     work = tmp_path / ".out.kisa-work"
     done = work / "logs" / "shards" / "completions"
-    child = mp.get_context("fork").Process(target=_run_as_group_leader, args=(cfg,))
+    started = tmp_path / "rank_1_running"
+    child = mp.get_context("fork").Process(target=_run_as_group_leader, args=(cfg, started))
     child.start()
-    started = work / "logs" / "shards" / "logs" / "task_00001.log"  # datatrove opens it as rank 1 starts
     deadline = time.monotonic() + 900
     while not started.exists():
         assert child.is_alive() and time.monotonic() < deadline, "rank 1 never started"
         time.sleep(0.01)
     os.killpg(child.pid, signal.SIGKILL)  # rank 1 is running now
     child.join()
+    _wait_for_the_lock_to_go(out, deadline)  # the group's other processes exit a moment later
     assert sorted(p.name for p in done.iterdir()) == ["00000"]  # rank 0 done, rank 1 not
     assert sorted(p.name for p in (work / "shards").iterdir() if not p.name.startswith(".")) == [
         "shard_00000.parquet"
