@@ -35,6 +35,9 @@ ARMS: dict[str, Arm] = {
     "chunk10_queue5": Arm(("--policy.chunk_size=10", "--policy.n_action_steps=5")),
     "binary_gripper": Arm(("--policy.binary_gripper=true",)),
     "state_noise": Arm(("--policy.state_noise_std=0.1",)),
+    # LISA's skill predictor also trained on CALVIN's subtask-mode view: one clause, context cut at the
+    # subtask's start, for 30 % of the samples
+    "subtask_clauses": Arm(("--policy.subtask_instruction_prob=0.3",), only=("lisa_gt",)),
     # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),
     "steps_x5": Arm(steps=5.0),

@@ -1,5 +1,5 @@
 """What caps each level of a finished study's policies (issue 31): the low level with the oracle's
-skill, the high level alone, and chaining, per seed.
+skill, the high level alone (on the demos' states, and in its own closed loop), and chaining, per seed.
 
     bash .ci/uv run python recipes/diagnose_policies.py --preset standard
     bash .ci/uv run python recipes/diagnose_policies.py --preset quick --episodes_per_task=10
@@ -32,6 +32,9 @@ class DiagnoseConfig(StudyConfig):
     """One-task episodes per task for the low level with the oracle's skill."""
     max_demo_episodes: int = 200
     """Policy demos the high level is scored on."""
+    closed_loop_chains: int = 30
+    """The study's evaluation chains (the first N) rolled out again to score the high level's choices
+    in its own closed loop, per instruction mode and phrasing (0: skip)."""
 
 
 def _plot(tasks, oracle, whole, path) -> None:
@@ -65,16 +68,23 @@ def run(cfg: DiagnoseConfig) -> dict:
 
     import numpy as np
 
+    from kisa_lerobot.sim.playtable.chain_files import load_chains
     from kisa_lerobot.sim.playtable.tasks import TASKS, task_set
     from kisa_lerobot.study.config import resolve
-    from kisa_lerobot.study.diagnostics import conditional_success, high_level_accuracy, oracle_skill_success
+    from kisa_lerobot.study.diagnostics import (
+        closed_loop_skill_choice,
+        conditional_success,
+        high_level_accuracy,
+        oracle_skill_success,
+    )
 
     r = resolve(cfg)
     root = Path(r.output_dir)
     tasks = list(task_set(r.task_set))
     out = root / "diagnostics"
     out.mkdir(parents=True, exist_ok=True)
-    doc: dict = {"chaining": {}, "oracle_skill": {}, "high_level": {}, "tasks": tasks}
+    doc: dict = {"chaining": {}, "oracle_skill": {}, "high_level": {}, "closed_loop": {}, "tasks": tasks}
+    chains = load_chains(root / "eval_chains" / "chains.json")[: cfg.closed_loop_chains]
     whole: dict[str, list[float]] = {t: [] for t in tasks}
     for mode in r.instruction_modes:
         for m in r.methods:
@@ -110,6 +120,19 @@ def run(cfg: DiagnoseConfig) -> dict:
                     cfg.max_demo_episodes,
                 )
             )
+            for mode in r.instruction_modes if chains else ():
+                for phrasing in ("eval", "train"):
+                    doc["closed_loop"].setdefault(m, {}).setdefault(f"{mode}/{phrasing}", []).append(
+                        closed_loop_skill_choice(
+                            ckpt / "checkpoints" / "last" / "pretrained_model",
+                            chains,
+                            mode,
+                            phrasing,
+                            seed=r.eval_seed,
+                            num_envs=r.eval_envs,
+                            progress=r.progress,
+                        )
+                    )
     (out / "diagnostics.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     _plot(tasks, oracle, whole, out / "low_level.png")
 
@@ -140,6 +163,27 @@ def run(cfg: DiagnoseConfig) -> dict:
             for k in ("chain/train", "chain/eval", "subtask/train", "subtask/eval")
         ]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    closed = [
+        ("avg_len", "avg len", 1),
+        ("right_skill_steps", "steps on the subtask's skill", 100),
+        ("failed_right_skill", "failed on the right skill", 100),
+        ("failed_earlier_clause", "failed: a done clause", 100),
+        ("failed_later_clause", "failed: a later clause", 100),
+        ("failed_other_skill", "failed: no clause", 100),
+        ("handover_steps", "handover (steps)", 1),
+        ("handover_never", "never handed over", 100),
+    ]
+    if doc["closed_loop"]:
+        lines += ["", f"### High level in its own closed loop, the first {len(chains)} chains (%)", ""]
+        lines += ["| method | mode/phrasing | " + " | ".join(c[1] for c in closed) + " |"]
+        lines += ["|---|---|" + "---|" * len(closed)]
+        for m, per_key in doc["closed_loop"].items():
+            for key, rows in per_key.items():
+                cells = [
+                    f"{scale * np.nanmean([row[k] for row in rows]):.{2 if scale == 1 else 0}f}"
+                    for k, _, scale in closed
+                ]
+                lines.append(f"| {m} | {key} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
         f"- {r.preset} study at {root}: {r.policy_episodes} policy demos, {r.policy_steps} steps; oracle skill: "

@@ -38,6 +38,11 @@ FINGERPRINT_KEY = "skill_table_fingerprint"
 
 
 STALE_TABLE = "stale"
+SKILL_SEGMENT = "skill_segment"
+"""Batch key: [B, T] which skill segment of its episode each window frame is in (0 = the first run of
+one skill), what ``--policy.subtask_instruction_prob`` pairs with the instruction's clauses."""
+SKILL_SEGMENTS = "skill_segments"
+"""Batch key: [B] the number of skill segments in the current frame's episode."""
 """Fingerprint written when the frame index lies outside the step's table (built for another dataset)."""
 
 
@@ -93,6 +98,22 @@ def load_skill_table(dataset_meta) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.from_numpy(skills), torch.from_numpy(episode_from)
 
 
+def segment_table(skills: torch.Tensor, episode_from: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per global frame: the run of equal skills it is in, counted from its episode's start, and the
+    number of runs in its episode (frames outside every episode get 0 and 1)."""
+    n = int(skills.shape[0])
+    starts = episode_from == torch.arange(n)
+    changed = torch.ones(n, dtype=torch.bool)
+    changed[1:] = skills[1:] != skills[:-1]
+    new_run = (changed & ~starts).long()
+    new_run[starts] = 0
+    runs = torch.cumsum(new_run, 0)
+    segment = runs - runs[episode_from]
+    count = torch.zeros(n, dtype=torch.long)
+    count.scatter_reduce_(0, episode_from, segment, reduce="amax")
+    return segment, count[episode_from] + 1
+
+
 def table_fingerprint(skills: torch.Tensor, episode_from: torch.Tensor) -> str:
     h = hashlib.sha256()
     h.update(skills.numpy().astype("<i8").tobytes())
@@ -128,6 +149,7 @@ class SkillAnnotationLookupStep(ProcessorStep):
         self._skills = torch.full((self.num_frames,), UNKNOWN_SKILL, dtype=torch.long)
         self._episode_from = torch.zeros(self.num_frames, dtype=torch.long)
         self._fingerprint = table_fingerprint(self._skills, self._episode_from)
+        self._segment, self._segments = segment_table(self._skills, self._episode_from)
 
     @classmethod
     def from_dataset(cls, dataset_meta, offsets: list[int]) -> SkillAnnotationLookupStep:
@@ -149,6 +171,10 @@ class SkillAnnotationLookupStep(ProcessorStep):
             new_comp[SKILL_INDEX] = lookup_window(
                 self._skills, self._episode_from, comp["index"], self.offsets
             )
+            new_comp[SKILL_SEGMENT] = lookup_window(
+                self._segment, self._episode_from, comp["index"], self.offsets
+            )
+            new_comp[SKILL_SEGMENTS] = self._segments[torch.as_tensor(comp["index"]).long().cpu().reshape(-1)]
             new_comp[FINGERPRINT_KEY] = self._fingerprint
         except IndexError:  # a table from another (smaller) dataset: the policy's own table must answer
             new_comp[FINGERPRINT_KEY] = STALE_TABLE
@@ -167,6 +193,7 @@ class SkillAnnotationLookupStep(ProcessorStep):
         self._episode_from = state["episode_from"].long().cpu().clone()
         self.num_frames = int(self._skills.shape[0])
         self._fingerprint = table_fingerprint(self._skills, self._episode_from)
+        self._segment, self._segments = segment_table(self._skills, self._episode_from)
 
     def transform_features(self, features):
         return features

@@ -26,6 +26,11 @@ class Arm:
     """lerobot-train flags added to every run of the arm."""
     steps: float = 1.0
     """Training steps, times the preset's ``policy_steps``."""
+    only: tuple[str, ...] = ()
+    """The methods whose flags these are (e.g. a LISA-only ``--policy.*`` field); () = every method."""
+
+    def applies(self, method: str) -> bool:
+        return not self.only or method in self.only
 
     def steps_for(self, policy_steps: int) -> int:
         return max(1, int(round(policy_steps * self.steps)))
@@ -63,9 +68,12 @@ def arm_runs(
         n = arm.steps_for(r.policy_steps)
         ra = Resolved({**r.values, "policy_steps": n})
         base = "" if study_arm and arm == Arm() else f"{folder}/{name}/"
-        trained = study.stage_policies(ra, root, data, list(methods), arm.flags, folder=f"{base}policies")
+        ran = [m for m in methods if arm.applies(m)]
+        if not ran:
+            continue
+        trained = study.stage_policies(ra, root, data, ran, arm.flags, folder=f"{base}policies")
         evals = study.stage_eval(ra, root, chains, trained, folder=f"{base}eval")
-        for method in methods:
+        for method in ran:
             row = label(name, method)
             steps[row] = n
             train_s[row] = [

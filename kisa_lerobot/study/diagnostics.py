@@ -15,6 +15,7 @@ Figures are written by ``recipes/diagnose_policies.py``.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -168,3 +169,203 @@ def high_level_accuracy(
                 target = torch.tensor([int(skills[f]) for f, _ in frames])
                 hits[f"{mode}/{phrasing}"] += (chosen.cpu() == target).tolist()
     return {k: float(np.mean(v)) for k, v in hits.items()}
+
+
+class _ChainTap:
+    """``evaluate``'s vector env, seen through: the chain and subtask each row is on, and how each
+    subtask attempt ended (``outcomes[(row, run, k)]``: True done, False failed)."""
+
+    def __init__(self, vec):
+        self.vec = vec
+        n = vec.num_envs
+        self.tasks: list[list[str] | None] = [None] * n
+        self.k, self.run = [0] * n, [0] * n
+        self.outcomes: dict[tuple[int, int, int], bool] = {}
+        self._pending: list | None = None
+
+    def __getattr__(self, name):
+        return getattr(self.vec, name)
+
+    def set_attr(self, name, values):
+        if name == "pending_chain":
+            self._pending = list(values)
+        return self.vec.set_attr(name, values)
+
+    def reset(self, *args, **kwargs):
+        from kisa_lerobot.sim.playtable.chain_protocol import IDLE
+
+        mask = (kwargs.get("options") or {}).get("reset_mask")
+        rows = range(self.vec.num_envs) if mask is None else np.flatnonzero(mask)
+        for i in rows:
+            chain = self._pending[i] if self._pending else None
+            if chain is not None:
+                self.tasks[i] = None if isinstance(chain, str) and chain == IDLE else list(chain[1])
+                self.k[i], self.run[i] = 0, self.run[i] + 1
+        return self.vec.reset(*args, **kwargs)
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.vec.step(actions)
+        for i, tasks in enumerate(self.tasks):
+            if tasks is None:
+                continue
+            k = int(info["subtasks_done"][i])
+            for done in range(self.k[i], k):
+                self.outcomes[(i, self.run[i], done)] = True
+            self.k[i] = k
+            if (terminated[i] or truncated[i]) and k < len(tasks):
+                self.outcomes[(i, self.run[i], k)] = False
+        return obs, reward, terminated, truncated, info
+
+
+class _SkillTap:
+    """A chain policy adapter that records, after every step, the skill LISA's high level has each
+    live row executing (``policy.current_skills``), keyed by the row's subtask attempt."""
+
+    def __init__(self, adapter, env: _ChainTap):
+        self.adapter, self.env = adapter, env
+        self.chosen: dict[tuple[int, int, int], tuple[list[str], int, list[int]]] = {}
+
+    def __getattr__(self, name):
+        return getattr(self.adapter, name)
+
+    def reset(self, batch_indices) -> None:
+        self.adapter.reset(batch_indices)
+
+    def act(self, obs, instructions):
+        actions = self.adapter.act(obs, instructions)
+        current = self.adapter.policy.current_skills.tolist()
+        env = self.env
+        for i, text in enumerate(instructions):
+            if text and env.tasks[i] is not None:
+                key = (i, env.run[i], env.k[i])
+                self.chosen.setdefault(key, (env.tasks[i], env.k[i], []))[2].append(int(current[i]))
+        return actions
+
+
+def summarise_skill_choices(
+    attempts: Sequence[tuple[Sequence[str], int, Sequence[int], bool]], skill_names: Sequence[str]
+) -> dict[str, float]:
+    """What the high level chose while each subtask attempt ran. ``attempts``: (the chain's tasks,
+    the subtask k, the skill executed at each of its steps, whether it was done).
+
+    - ``right_skill_steps``: share of steps executing the subtask's own skill;
+    - ``right_skill_done`` / ``right_skill_failed``: that share averaged over done / failed attempts;
+    - ``failed_right_skill``: share of failed attempts that ran the right skill most (>= half) of their
+      steps: the low level failed; the rest failed on the high level's choice, split by the skill it ran
+      most: ``failed_earlier_clause`` (a subtask of this chain already done), ``failed_later_clause``
+      (one still to come), ``failed_other_skill`` (no clause of this chain);
+    - ``handover_steps``: median steps from a later subtask's start (k >= 1) to its first step on its own
+      skill (NaN if none), ``handover_never``: share of those attempts that never reached it."""
+    names = list(skill_names)
+
+    def skill(task: str) -> int:
+        return names.index(TASKS[task].skill)
+
+    shares: dict[bool, list[float]] = {True: [], False: []}
+    right_steps = total_steps = 0
+    kinds = {"right": 0, "earlier": 0, "later": 0, "other": 0}
+    handover, never = [], 0
+    for tasks, k, chosen, done in attempts:
+        if not chosen:
+            continue
+        target = skill(tasks[k])
+        hits = [c == target for c in chosen]
+        right_steps += sum(hits)
+        total_steps += len(hits)
+        share = sum(hits) / len(hits)
+        shares[done].append(share)
+        if not done:
+            if share >= 0.5:
+                kinds["right"] += 1
+            else:
+                wrong = max(set(c for c in chosen if c != target), key=chosen.count)
+                if wrong in {skill(t) for t in tasks[:k]}:
+                    kinds["earlier"] += 1
+                elif wrong in {skill(t) for t in tasks[k + 1 :]}:
+                    kinds["later"] += 1
+                else:
+                    kinds["other"] += 1
+        if k >= 1:
+            if any(hits):
+                handover.append(hits.index(True))
+            else:
+                never += 1
+    failed = len(shares[False])
+
+    def mean(v) -> float:
+        return float(np.mean(v)) if len(v) else float("nan")
+
+    return {
+        "attempts": float(len(shares[True]) + failed),
+        "failed": float(failed),
+        "right_skill_steps": right_steps / total_steps if total_steps else float("nan"),
+        "right_skill_done": mean(shares[True]),
+        "right_skill_failed": mean(shares[False]),
+        "failed_right_skill": kinds["right"] / failed if failed else float("nan"),
+        "failed_earlier_clause": kinds["earlier"] / failed if failed else float("nan"),
+        "failed_later_clause": kinds["later"] / failed if failed else float("nan"),
+        "failed_other_skill": kinds["other"] / failed if failed else float("nan"),
+        "handover_steps": float(np.median(handover)) if handover else float("nan"),
+        "handover_never": never / (len(handover) + never) if handover or never else float("nan"),
+    }
+
+
+def closed_loop_skill_choice(
+    checkpoint: str | Path,
+    chains: Sequence,
+    instruction_mode: str = "chain",
+    phrasing: str = "eval",
+    seed: int = 0,
+    num_envs: int = 2,
+    progress: bool = True,
+) -> dict:
+    """LISA's high level in its own closed loop: the checkpoint runs ``chains`` under CALVIN's protocol
+    (as the study's evaluation does, instructed in ``phrasing``: "eval" held out, "train" the demos')
+    and every step's executed skill is scored against the subtask the chain is on
+    (``summarise_skill_choices``), plus the run's ``avg_len`` and ``confusions``: the commonest
+    (subtask's skill, executed skill) pairs as shares of the wrong steps. Where teacher-forced accuracy
+    (``high_level_accuracy``) reads the demos' states, this reads the states the policy itself reaches."""
+    from kisa_lerobot.sim.playtable.evaluation import evaluate, make_vec_env
+    from kisa_lerobot.study.rollout import CheckpointChainPolicy
+
+    adapter = CheckpointChainPolicy(checkpoint)
+    cfg = adapter.policy.config
+    if getattr(cfg, "skill_source", None) != "annotations":
+        raise ValueError(f"{checkpoint} is not a LISA trained on annotations: its choices name no subtask.")
+    vec = make_vec_env(
+        num_envs,
+        True,
+        {"render": False},
+        len(chains[0][1]),
+        instruction_mode=instruction_mode,
+        phrasing=phrasing,
+    )
+    env = _ChainTap(vec)
+    policy = _SkillTap(adapter, env)
+    try:
+        res = evaluate(policy, env, list(chains), seed=seed, progress=progress)
+    finally:
+        vec.close()
+    attempts = [
+        (tasks, k, chosen, env.outcomes.get(key, False)) for key, (tasks, k, chosen) in policy.chosen.items()
+    ]
+    return {
+        "avg_len": float(res.avg_len),
+        **summarise_skill_choices(attempts, cfg.skill_names),
+        "confusions": skill_confusions(attempts, cfg.skill_names),
+    }
+
+
+def skill_confusions(
+    attempts: Sequence[tuple[Sequence[str], int, Sequence[int], bool]],
+    skill_names: Sequence[str],
+    top: int = 6,
+) -> dict[str, float]:
+    """{"<subtask's skill> -> <executed skill>": share of all wrong steps}, the ``top`` commonest."""
+    names = list(skill_names)
+    pairs: Counter[str] = Counter()
+    for tasks, k, chosen, _ in attempts:
+        target = TASKS[tasks[k]].skill
+        pairs.update(f"{target} -> {names[c]}" for c in chosen if names[c] != target)
+    total = sum(pairs.values())
+    return {pair: n / total for pair, n in pairs.most_common(top)}

@@ -70,6 +70,7 @@ def test_diagnostics_of_a_finished_study(study_run):
         "--progress=false",
         "--episodes_per_task=1",
         "--max_demo_episodes=2",
+        "--closed_loop_chains=1",
     )
     doc = json.loads((root / "diagnostics" / "diagnostics.json").read_text())
     per_task = doc["oracle_skill"]["lisa_gt"][0]
@@ -78,6 +79,11 @@ def test_diagnostics_of_a_finished_study(study_run):
     assert set(accuracy) == {"chain/train", "chain/eval", "subtask/train", "subtask/eval"}
     assert all(0.0 <= a <= 1.0 for a in accuracy.values())
     assert set(doc["chaining"]) == {"subtask", "chain"} and "lcbc" in doc["chaining"]["subtask"]
+    closed = doc["closed_loop"]["lisa_gt"]
+    assert set(closed) == {f"{m}/{p}" for m in ("subtask", "chain") for p in ("eval", "train")}
+    for (run,) in closed.values():  # one seed, one chain: its attempts are scored
+        assert run["attempts"] >= 1 and 0.0 <= run["right_skill_steps"] <= 1.0
+        assert run["failed"] <= run["attempts"] and 0.0 <= run["avg_len"] <= 5.0
     assert (root / "diagnostics" / "low_level.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -15,6 +15,8 @@ from kisa_lerobot.study.diagnostics import (
     conditional_success,
     one_task_episodes,
     oracle_skills,
+    skill_confusions,
+    summarise_skill_choices,
 )
 
 
@@ -49,3 +51,30 @@ def test_one_task_episodes_start_where_the_task_is_possible():
         t == ["close_drawer"] and is_possible(s, "close_drawer") for s, t in episodes
     )
     assert episodes == one_task_episodes("close_drawer", 12, seed=3)
+
+
+def test_skill_choices_split_failures_into_the_low_level_and_the_high_levels_clause():
+    tasks = ["open_drawer", "turn_on_led", "move_slider_left"]
+    names = [TASKS[t].skill for t in tasks] + [TASKS["turn_on_lightbulb"].skill]
+    drawer, led, slider, bulb = range(4)
+    attempts = [
+        (tasks, 0, [drawer] * 4, True),  # done on its own skill
+        (tasks, 1, [drawer, drawer, led, led], True),  # handed over after 2 steps
+        (tasks, 2, [slider, slider, slider, led], False),  # right skill, the low level failed
+        (tasks, 2, [led, led, led, slider], False),  # ran an earlier clause's skill
+        (tasks, 1, [slider, slider, slider], False),  # a later clause's, never handed over
+        (tasks, 0, [bulb, bulb, drawer], False),  # a skill of no clause
+    ]
+    got = summarise_skill_choices(attempts, names)
+    assert got["attempts"] == 6 and got["failed"] == 4
+    assert got["right_skill_steps"] == pytest.approx((4 + 2 + 3 + 1 + 0 + 1) / 22)
+    assert got["right_skill_done"] == pytest.approx((1 + 0.5) / 2)
+    assert [got[f"failed_{k}"] for k in ("right_skill", "earlier_clause", "later_clause", "other_skill")] == [
+        0.25
+    ] * 4
+    assert got["handover_steps"] == 2.0  # median of 2 (k=1), 0 and 3 (k=2): the never-reached k=1 is apart
+    assert got["handover_never"] == pytest.approx(1 / 4)
+    conf = skill_confusions(attempts, names)
+    assert conf[f"{names[slider]} -> {names[led]}"] == pytest.approx(4 / 11)  # of the 11 wrong steps
+    assert conf[f"{names[led]} -> {names[slider]}"] == pytest.approx(3 / 11)
+    assert sum(conf.values()) == pytest.approx(1.0)

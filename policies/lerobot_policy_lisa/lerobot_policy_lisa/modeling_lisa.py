@@ -34,6 +34,8 @@ from kisa_lerobot.data.columns import SKILL_INDEX, UNKNOWN_SKILL
 from kisa_lerobot.policy_common.actions import ActionHead, ChunkExecutor
 from kisa_lerobot.policy_common.annotations import (
     FINGERPRINT_KEY,
+    SKILL_SEGMENT,
+    SKILL_SEGMENTS,
     load_skill_table,
     lookup_window,
     require_annotated,
@@ -46,7 +48,7 @@ from kisa_lerobot.policy_common.history import (
     current_state,
     training_window,
 )
-from kisa_lerobot.policy_common.text import TEXT_DIM, get_instruction_embedder
+from kisa_lerobot.policy_common.text import TEXT_DIM, get_instruction_embedder, split_clauses
 from kisa_lerobot.policy_common.transformer import DecisionTransformer, causal_encoder, encode_after_prefix
 
 from .configuration_lisa import LISAConfig
@@ -292,7 +294,6 @@ class LISAPolicy(PreTrainedPolicy):
         act_valid = low.target_valid
         rows = torch.arange(b, device=device)
         positions = torch.arange(t, device=device)[None]
-        text, text_mask = self._instruction(window.tasks, device)
         phase = self._phases(batch, b, device)
         j0 = (t - 1) - phase  # low-level window position of the last decision (< 0: before the window)
         decision = (w - 1) - phase  # the same frame's position in the whole training window
@@ -300,13 +301,17 @@ class LISAPolicy(PreTrainedPolicy):
             cfg.skill_context == "window"
         ):  # the earlier scheme: a decision before the window counts at its start
             decision = decision.clamp(min=w - t)
+        hl_tasks, hl_valid_w = window.tasks, valid_w
+        if self.training and cfg.subtask_instruction_prob > 0:
+            hl_tasks, hl_valid_w = self._subtask_view(batch, window.tasks, valid_w, decision)
+        text, text_mask = self._instruction(hl_tasks, device)
 
         def predict(end: torch.Tensor) -> torch.Tensor:
             if cfg.skill_context == "rollout":
-                ctx_states, ctx_valid = self._context(states_w, valid_w, end)
+                ctx_states, ctx_valid = self._context(states_w, hl_valid_w, end)
                 return self.skill_predictor(text, text_mask, ctx_states, ctx_valid)[:, -1]
             j = (end - (w - t)).clamp(min=0)
-            hl_valid = valid & (positions <= j[:, None])
+            hl_valid = hl_valid_w[:, -t:] & (positions <= j[:, None])
             return self.skill_predictor(text, text_mask, states, hl_valid)[rows, j]
 
         info: dict[str, float] = {}
@@ -350,6 +355,35 @@ class LISAPolicy(PreTrainedPolicy):
         info["vq_loss" if self.vq is not None else "skill_ce"] = float(hl_loss.mean().detach())
         loss = per_sample if reduction == "none" else per_sample.mean()
         return loss, info
+
+    def _subtask_view(
+        self, batch: dict, tasks: list[str], valid_w: torch.Tensor, decision: torch.Tensor
+    ) -> tuple[list[str], torch.Tensor]:
+        """``subtask_instruction_prob``: the instructions and context validity [B, W] the skill predictor
+        reads, with each picked sample's instruction cut to the clause of its decision frame's skill
+        segment and its context to that segment's frames (CALVIN's subtask mode at rollout)."""
+        cfg = self.config
+        if SKILL_SEGMENT not in batch or SKILL_SEGMENTS not in batch:
+            raise ValueError(
+                f"--policy.subtask_instruction_prob needs the batch's {SKILL_SEGMENT!r} / {SKILL_SEGMENTS!r}, which "
+                "the preprocessor's skill lookup step adds from the dataset: train through lerobot-train (or call "
+                "the policy's preprocessor on the batch)."
+            )
+        segment_w = torch.as_tensor(batch[SKILL_SEGMENT]).long().to(valid_w.device)
+        if segment_w.shape != valid_w.shape:
+            raise ValueError(
+                f"{SKILL_SEGMENT} has shape {tuple(segment_w.shape)}, expected {tuple(valid_w.shape)}."
+            )
+        counts = torch.as_tensor(batch[SKILL_SEGMENTS]).long().reshape(-1).tolist()
+        segment = segment_w[torch.arange(len(tasks), device=valid_w.device), decision]
+        picked = (torch.rand(len(tasks)) < cfg.subtask_instruction_prob).nonzero().reshape(-1).tolist()
+        out, keep = list(tasks), torch.ones_like(valid_w)
+        for i in picked:
+            clauses = split_clauses(tasks[i], cfg.clause_separator)
+            if len(clauses) > 1 and len(clauses) == counts[i]:
+                out[i] = clauses[int(segment[i])]
+                keep[i] = segment_w[i] == segment[i]
+        return out, valid_w & keep
 
     def _low_level_prefix(self, skill_prefix: torch.Tensor, tasks: list[str]) -> torch.Tensor:
         """The low level's prefix tokens: the skill, and with ``low_level_instruction`` the pooled instruction."""
