@@ -5,7 +5,8 @@ skill, the high level alone (on the demos' states, and in its own closed loop), 
     bash .ci/uv run python recipes/diagnose_policies.py --preset quick --episodes_per_task=10
 
 Reads the study at ``--output_dir`` (every stage must be finished: ``train_lisa_kisa.py`` with the
-same flags) and writes ``<output_dir>/diagnostics/``: ``diagnostics.json``, ``results.md`` and
+same flags; with ``--arm``, that arm of ``ab_policy_levers.py`` too) and writes ``diagnostics/`` in the
+study's (or the arm's) folder: ``diagnostics.json``, ``results.md`` and
 ``low_level.png`` (per-task success of the low level with the oracle's skill beside what the whole
 policy achieved on that task in the study's evaluation).
 """
@@ -19,7 +20,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from dataclasses import dataclass, field  # noqa: E402
 
-from kisa_lerobot.cli import command  # noqa: E402
+from kisa_lerobot.cli import ConfigError, command  # noqa: E402
 from kisa_lerobot.study.config import StudyConfig  # noqa: E402
 
 
@@ -32,6 +33,9 @@ class DiagnoseConfig(StudyConfig):
     """One-task episodes per task for the low level with the oracle's skill."""
     max_demo_episodes: int = 200
     """Policy demos the high level is scored on."""
+    arm: str = ""
+    """Diagnose the runs of this ``ab_policy_levers.py`` arm (``<output_dir>/ab_policy_levers/<arm>/``)
+    instead of the study's own."""
     closed_loop_chains: int = 30
     """The study's evaluation chains (the first N) rolled out again to score the high level's choices
     in its own closed loop, per instruction mode and phrasing (0: skip)."""
@@ -81,7 +85,13 @@ def run(cfg: DiagnoseConfig) -> dict:
     r = resolve(cfg)
     root = Path(r.output_dir)
     tasks = list(task_set(r.task_set))
-    out = root / "diagnostics"
+    runs = root / "ab_policy_levers" / cfg.arm if cfg.arm else root
+    if not (runs / "policies").is_dir():
+        raise ConfigError(
+            f"No trained policies under {runs}: run ab_policy_levers.py --arms='[{cfg.arm}]' with the same flags "
+            "first, or leave --arm empty for the study's own runs."
+        )
+    out = runs / "diagnostics"
     out.mkdir(parents=True, exist_ok=True)
     doc: dict = {"chaining": {}, "oracle_skill": {}, "high_level": {}, "closed_loop": {}, "tasks": tasks}
     chains = load_chains(root / "eval_chains" / "chains.json")[: cfg.closed_loop_chains]
@@ -89,7 +99,7 @@ def run(cfg: DiagnoseConfig) -> dict:
     for mode in r.instruction_modes:
         for m in r.methods:
             for seed in range(r.policy_seeds):
-                res = json.loads((root / "eval" / mode / m / f"seed{seed}" / "result.json").read_text())
+                res = json.loads((runs / "eval" / mode / m / f"seed{seed}" / "result.json").read_text())
                 doc["chaining"].setdefault(mode, {}).setdefault(m, []).append(conditional_success(res))
                 if m in cfg.diagnose_methods and mode == "subtask":
                     for t in tasks:
@@ -100,7 +110,7 @@ def run(cfg: DiagnoseConfig) -> dict:
     oracle: dict[str, list[float]] = {t: [] for t in tasks}
     for m in cfg.diagnose_methods:
         for seed in range(r.policy_seeds):
-            ckpt = root / "policies" / m / f"seed{seed}" / "train"
+            ckpt = runs / "policies" / m / f"seed{seed}" / "train"
             per_task = oracle_skill_success(
                 ckpt / "checkpoints" / "last" / "pretrained_model",
                 tasks,
@@ -186,7 +196,7 @@ def run(cfg: DiagnoseConfig) -> dict:
                 lines.append(f"| {m} | {key} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
-        f"- {r.preset} study at {root}: {r.policy_episodes} policy demos, {r.policy_steps} steps; oracle skill: "
+        f"- {r.preset} study at {runs}: {r.policy_episodes} policy demos, {r.policy_steps} steps; oracle skill: "
         f"{cfg.episodes_per_task} one-task episodes per task and seed; mean ± std over {r.policy_seeds} seeds."
     )
     (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
