@@ -80,6 +80,7 @@ def run(cfg: DiagnoseConfig) -> dict:
         conditional_success,
         high_level_accuracy,
         oracle_skill_success,
+        scene_state_bound,
     )
 
     r = resolve(cfg)
@@ -94,7 +95,9 @@ def run(cfg: DiagnoseConfig) -> dict:
     out = runs / "diagnostics"
     out.mkdir(parents=True, exist_ok=True)
     doc: dict = {"chaining": {}, "oracle_skill": {}, "high_level": {}, "closed_loop": {}, "tasks": tasks}
-    chains = load_chains(root / "eval_chains" / "chains.json")[: cfg.closed_loop_chains]
+    all_chains = load_chains(root / "eval_chains" / "chains.json")
+    doc["scene_state_bound"] = scene_state_bound(all_chains)
+    chains = all_chains[: cfg.closed_loop_chains]
     whole: dict[str, list[float]] = {t: [] for t in tasks}
     for mode in r.instruction_modes:
         for m in r.methods:
@@ -182,6 +185,11 @@ def run(cfg: DiagnoseConfig) -> dict:
         ("failed_other_skill", "failed: no clause", 100),
         ("handover_steps", "handover (steps)", 1),
         ("handover_never", "never handed over", 100),
+    ]
+    lines += [
+        "",
+        f"- Chain mode's ceiling for a high level that reads only the scene's symbolic state: average length "
+        f"{doc['scene_state_bound']:.2f} on the study's {len(all_chains)} chains (a perfect low level).",
     ]
     if doc["closed_loop"]:
         lines += ["", f"### High level in its own closed loop, the first {len(chains)} chains (%)", ""]

@@ -54,6 +54,26 @@ def oracle_skills(policy, instructions: Sequence[str]) -> torch.Tensor:
     return torch.tensor([lookup[t] for t in instructions], dtype=torch.long)
 
 
+def scene_state_bound(chains: Sequence) -> float:
+    """The average length a chain-mode high level that reads only the scene's symbolic state (and the
+    chain's instruction) could reach on ``chains`` with a perfect low level: a chain stops at the first
+    subtask whose start state it already met, in the same chain, before another subtask (the same input
+    asking for two choices). What history beyond the scene could add at most."""
+    from kisa_lerobot.sim.playtable.chains import apply_task
+
+    lengths = []
+    for state, tasks in chains:
+        seen: dict = {}
+        done = len(tasks)
+        for k, task in enumerate(tasks):
+            if seen.setdefault(state, task) != task:
+                done = k
+                break
+            state = apply_task(state, task)
+        lengths.append(done)
+    return float(np.mean(lengths))
+
+
 def one_task_episodes(task: str, n: int, seed: int) -> list:
     """``n`` one-task chains ``(start state, [task])``, start states drawn uniformly among CALVIN's 192
     where the task is possible."""

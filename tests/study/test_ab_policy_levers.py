@@ -79,6 +79,7 @@ def test_diagnostics_of_a_finished_study(study_run):
     assert set(accuracy) == {"chain/train", "chain/eval", "subtask/train", "subtask/eval"}
     assert all(0.0 <= a <= 1.0 for a in accuracy.values())
     assert set(doc["chaining"]) == {"subtask", "chain"} and "lcbc" in doc["chaining"]["subtask"]
+    assert 0.0 < doc["scene_state_bound"] <= 5.0
     closed = doc["closed_loop"]["lisa_gt"]
     assert set(closed) == {f"{m}/{p}" for m in ("subtask", "chain") for p in ("eval", "train")}
     for (run,) in closed.values():  # one seed, one chain: its attempts are scored

@@ -15,6 +15,7 @@ from kisa_lerobot.study.diagnostics import (
     conditional_success,
     one_task_episodes,
     oracle_skills,
+    scene_state_bound,
     skill_confusions,
     summarise_skill_choices,
 )
@@ -78,3 +79,18 @@ def test_skill_choices_split_failures_into_the_low_level_and_the_high_levels_cla
     assert conf[f"{names[slider]} -> {names[led]}"] == pytest.approx(4 / 11)  # of the 11 wrong steps
     assert conf[f"{names[led]} -> {names[slider]}"] == pytest.approx(3 / 11)
     assert sum(conf.values()) == pytest.approx(1.0)
+
+
+def test_a_scene_only_high_level_stops_where_a_chain_returns_to_a_scene_asking_for_another_task():
+    from dataclasses import replace
+
+    from kisa_lerobot.sim.playtable.initial_states import INITIAL_STATES
+
+    start = replace(INITIAL_STATES[0], led=False, drawer="closed")
+    toggles = ["turn_on_led", "turn_off_led"] * 2 + ["turn_on_led"]
+    back_and_other = ["turn_on_led", "turn_off_led", "open_drawer", "close_drawer", "turn_on_led"]
+    on_then_drawer = ["turn_on_led", "turn_off_led", "turn_on_led", "open_drawer", "close_drawer"]
+    assert scene_state_bound([(start, toggles)]) == 5.0  # each scene again asks for the same task again
+    assert scene_state_bound([(start, back_and_other)]) == 2.0  # the start scene, now asking for the drawer
+    assert scene_state_bound([(start, on_then_drawer)]) == 3.0  # the LED-on scene, now the drawer
+    assert scene_state_bound([(start, toggles), (start, back_and_other)]) == 3.5
