@@ -35,9 +35,10 @@ ARMS: dict[str, Arm] = {
     "chunk10_queue5": Arm(("--policy.chunk_size=10", "--policy.n_action_steps=5")),
     "binary_gripper": Arm(("--policy.binary_gripper=true",)),
     "state_noise": Arm(("--policy.state_noise_std=0.1",)),
-    # LISA's skill predictor also trained on CALVIN's subtask-mode view: one clause, context cut at the
-    # subtask's start, for 30 % of the samples
+    # LISA's skill predictor also trained on CALVIN's subtask-mode view (one clause, context cut at the
+    # subtask's start) for 30 % of the samples (the default since issue 31), or on the chain instruction only
     "subtask_clauses": Arm(("--policy.subtask_instruction_prob=0.3",), only=("lisa_gt",)),
+    "chain_instruction_only": Arm(("--policy.subtask_instruction_prob=0.0",), only=("lisa_gt",)),
     # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),
     "steps_x5": Arm(steps=5.0),

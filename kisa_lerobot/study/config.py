@@ -64,6 +64,7 @@ BASE: dict[str, Any] = dict(
     policy_lr_schedule="cosine",
     policy_action_history=False,
     lisa_instruction_view="clauses",
+    lisa_subtask_instruction_prob=None,  # the policy's default
     train_jobs=2,
     train_num_workers=1,
     eval_chains=12,
@@ -138,6 +139,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_lr_schedule="constant",
         policy_action_history=True,
         lisa_instruction_view="tokens",
+        lisa_subtask_instruction_prob=0.0,
         methods=ALL_METHODS,
         train_jobs=1,
         train_num_workers=4,
@@ -248,6 +250,10 @@ class StudyConfig:
     lisa_instruction_view: str | None = None
     """What every LISA variant's skill predictor reads of the chain instruction: 'tokens' (paper) or
     'clauses' (one MiniLM embedding per clause; --policy.instruction_view). LCBC is unchanged."""
+    lisa_subtask_instruction_prob: float | None = None
+    """--policy.subtask_instruction_prob of the LISA variants trained on annotations: the share of skill-
+    predictor samples that read only their subtask's clause (None: the policy's default; the full
+    preset, as the paper, 0: the chain instruction only)."""
     policy_window_loading: str | None = None
     """--policy.window_loading of every run: 'memory' (every preset: the history windows gathered from
     the policy data's columns held in memory; lerobot-train's own sampler shuffles uniformly over every

@@ -221,6 +221,7 @@ def stage_policies(
                 dropout=r.policy_dropout,
                 lr_schedule=r.policy_lr_schedule,
                 d_model=r.policy_d_model,
+                subtask_instruction_prob=r.lisa_subtask_instruction_prob,
                 extra_args=list(extra_args),
             )
             conf = {"command": run.command()[1:]}

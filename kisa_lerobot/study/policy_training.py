@@ -78,6 +78,8 @@ class PolicyRun:
     """'constant' or 'cosine' (decay over --steps; None: the policy's default)."""
     d_model: int | None = None
     """Transformer width of LCBC and both LISA levels (None: the policy's default)."""
+    subtask_instruction_prob: float | None = None
+    """LISA's share of skill-predictor samples read in the subtask-mode view (None: the policy's default)."""
     extra_args: list[str] = field(default_factory=list)
 
     @property
@@ -107,6 +109,8 @@ class PolicyRun:
             tuned.append(f"--policy.window_loading={self.window_loading}")
         if self.d_model is not None:
             tuned.append(f"--policy.d_model={self.d_model}")
+        if policy_type == "lisa" and self.subtask_instruction_prob is not None:
+            tuned.append(f"--policy.subtask_instruction_prob={self.subtask_instruction_prob}")
         if self.num_workers > 0 and self.device == "cpu":
             # LeRobot's default "spawn" re-imports torch + LeRobot in every loader worker (tens of
             # seconds here); the CPU-only parent holds no CUDA state, so fork is safe and instant.

@@ -10,8 +10,9 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from tqdm import tqdm
 
-PAPER_TRAINING = dict(optimizer_lr=1e-4, dropout=0.1, action_history=True)
-"""The paper's low-level settings, at which the toys' figures were measured (not the policies' defaults)."""
+PAPER_TRAINING = dict(optimizer_lr=1e-4, dropout=0.1, action_history=True, subtask_instruction_prob=0.0)
+"""The paper's settings, at which the toys' figures were measured (not the policies' defaults); the toys'
+hand-made batches carry no skill segments, and their skill predictor reads the chain instruction only."""
 
 INSTRUCTIONS = ("open the drawer", "push the red block to the left", "turn on the led", "lift the blue block")
 

@@ -95,16 +95,8 @@ def test_without_it_training_reads_the_whole_instruction(annotated_dataset_root)
     assert 0 < cut < len(batch["task"])  # about half the samples read one clause
 
 
-def test_the_subtask_view_is_checked():
-    with pytest.raises(ValueError, match="subtask_instruction_prob"):
-        untrained_policy("lisa", skill_source="vq", subtask_instruction_prob=0.3)
-    with pytest.raises(ValueError, match="subtask_instruction_prob"):
-        untrained_policy(
-            "lisa",
-            skill_source="annotations",
-            num_skills=3,
-            instruction_view="tokens",
-            subtask_instruction_prob=0.3,
-        )
+def test_the_subtask_view_is_checked_and_skill_discovery_trains_without_it():
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         untrained_policy("lisa", skill_source="annotations", num_skills=3, subtask_instruction_prob=1.5)
+    policy = untrained_policy("lisa", skill_source="vq")  # the default share: vq has no segments to cut at
+    assert policy.config.subtask_instruction_prob > 0

@@ -108,10 +108,12 @@ def test_window_loading_and_learning_rate_flags(tmp_path):
         action_history=False,
         instruction_view="clauses",
         d_model=64,
+        subtask_instruction_prob=0.0,
     )
     for flag in (
         "--policy.action_history=false",
         "--policy.d_model=64",
+        "--policy.subtask_instruction_prob=0.0",
         "--policy.instruction_view=clauses",
         "--policy.optimizer_lr=0.001",
         "--policy.skill_predictor_lr=0.0002",
@@ -119,10 +121,19 @@ def test_window_loading_and_learning_rate_flags(tmp_path):
         "--dataloader_multiprocessing_context=fork",
     ):
         assert flag in lisa
-    lcbc = cmd("lcbc", lr=1e-3, skill_predictor_lr=2e-4, instruction_view="clauses")  # no skill predictor
+    lcbc = cmd(  # no skill predictor
+        "lcbc", lr=1e-3, skill_predictor_lr=2e-4, instruction_view="clauses", subtask_instruction_prob=0.3
+    )
     assert "--policy.optimizer_lr=0.001" in lcbc
     assert not any(
-        f.startswith(("--policy.skill_predictor_lr", "--policy.instruction_view", "--policy.window_loading"))
+        f.startswith(
+            (
+                "--policy.skill_predictor_lr",
+                "--policy.instruction_view",
+                "--policy.window_loading",
+                "--policy.subtask_instruction_prob",
+            )
+        )
         for f in lcbc
     )
     assert not any("multiprocessing_context" in f for f in cmd("lcbc", num_workers=1, device="cuda"))
@@ -142,7 +153,8 @@ def test_presets_override_one_base_and_flags_override_presets():
         resolve(StudyConfig(preset="ci", policy_steps=BASE["policy_steps"])).policy_steps
         == BASE["policy_steps"]
     )
-    assert resolve(StudyConfig(preset="full")).policy_dropout == 0.1  # the paper's
+    full = resolve(StudyConfig(preset="full"))
+    assert full.policy_dropout == 0.1 and full.lisa_subtask_instruction_prob == 0.0  # the paper's
     with pytest.raises(ValueError, match="--preset must be one of"):
         resolve(StudyConfig(preset="huge"))
     # list fields: empty = the preset's; the standard preset tables both annotation settings

@@ -58,13 +58,13 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     predictor only has to learn which clause is current."""
     clause_separator: str = DEFAULT_CLAUSE_SEPARATOR
     """Regular expression between clauses (instruction_view=clauses)."""
-    subtask_instruction_prob: float = 0.0
+    subtask_instruction_prob: float = 0.3
     """Share of training samples whose skill predictor reads only the clause of the subtask its decision
     frame is in, with its context cut at that subtask's start: what CALVIN's subtask mode gives it at
     rollout (one clause, the history reset at every subtask), which chain instructions alone never
-    show it. Needs skill_source=annotations and instruction_view=clauses; a sample whose instruction
-    has another number of clauses than its episode has skill segments keeps the whole instruction.
-    0 = the chain instruction only (the paper)."""
+    show it. Applies with skill_source=annotations (skill discovery has no segments to cut at); a
+    sample whose instruction has another number of clauses than its episode has skill segments keeps
+    the whole instruction. 0 = the chain instruction only (the paper)."""
     max_instruction_tokens: int = 64
     """MiniLM tokens of the instruction the skill predictor reads; a 5-task Playtable chain instruction
     is ~40 tokens, so 32 would cut off its last task(s)."""
@@ -124,13 +124,6 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
         if not 0.0 <= self.subtask_instruction_prob <= 1.0:
             raise ValueError(
                 f"--policy.subtask_instruction_prob must be in [0, 1], got {self.subtask_instruction_prob}."
-            )
-        if self.subtask_instruction_prob > 0 and (
-            self.skill_source != "annotations" or self.instruction_view != "clauses"
-        ):
-            raise ValueError(
-                "--policy.subtask_instruction_prob pairs the annotated skill segments with the instruction's "
-                "clauses: use it with --policy.skill_source=annotations --policy.instruction_view=clauses."
             )
         for name, value, choices in (
             ("skill_context", self.skill_context, SKILL_CONTEXTS),

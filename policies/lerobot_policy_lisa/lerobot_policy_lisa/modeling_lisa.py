@@ -302,7 +302,7 @@ class LISAPolicy(PreTrainedPolicy):
         ):  # the earlier scheme: a decision before the window counts at its start
             decision = decision.clamp(min=w - t)
         hl_tasks, hl_valid_w = window.tasks, valid_w
-        if self.training and cfg.subtask_instruction_prob > 0:
+        if self.training and cfg.subtask_instruction_prob > 0 and cfg.skill_source == "annotations":
             hl_tasks, hl_valid_w = self._subtask_view(batch, window.tasks, valid_w, decision)
         text, text_mask = self._instruction(hl_tasks, device)
 
