@@ -38,12 +38,12 @@ FINGERPRINT_KEY = "skill_table_fingerprint"
 
 
 STALE_TABLE = "stale"
+"""Fingerprint written when the frame index lies outside the step's table (built for another dataset)."""
 SKILL_SEGMENT = "skill_segment"
 """Batch key: [B, T] which skill segment of its episode each window frame is in (0 = the first run of
 one skill), what ``--policy.subtask_instruction_prob`` pairs with the instruction's clauses."""
 SKILL_SEGMENTS = "skill_segments"
 """Batch key: [B] the number of skill segments in the current frame's episode."""
-"""Fingerprint written when the frame index lies outside the step's table (built for another dataset)."""
 
 
 class AnnotationColumnsMissingError(UserError, ValueError):
