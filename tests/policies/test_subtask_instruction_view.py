@@ -3,17 +3,20 @@ the annotated skill segments, the clause of each, and the context cut at the seg
 
 from __future__ import annotations
 
+from itertools import groupby
+
 import pytest
 import torch
-from conftest import EPISODES, SKILLS, chain_text
 from lerobot.configs import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy, make_pre_post_processors
 from lerobot.utils.collate import lerobot_collate_fn
 from lerobot.utils.import_utils import register_third_party_plugins
 
+from kisa_lerobot.data.columns import SKILL_INDEX
 from kisa_lerobot.policy_common.annotations import SKILL_SEGMENT, SKILL_SEGMENTS, segment_table
 from kisa_lerobot.policy_common.history import training_window
+from kisa_lerobot.policy_common.text import split_clauses
 from kisa_lerobot.study.rollout import untrained_policy
 
 REPO = "local/policy_annotated"
@@ -42,19 +45,30 @@ def _lisa(root, **kw):
     return policy, pre, ds, meta
 
 
+def _runs(ds, meta) -> tuple[list[int], list[int]]:
+    """Per frame: its run of one skill in its episode, and its episode's number of runs (groupby)."""
+    skills = [int(v) for v in ds.hf_dataset[SKILL_INDEX]]
+    segment, count = [], []
+    for lo, hi in zip(meta.episodes["dataset_from_index"], meta.episodes["dataset_to_index"], strict=True):
+        runs = [len(list(g)) for _, g in groupby(skills[int(lo) : int(hi)])]
+        for r, length in enumerate(runs):
+            segment += [r] * length
+        count += [len(runs)] * (int(hi) - int(lo))
+    return segment, count
+
+
 def test_the_lookup_step_gives_each_window_frame_its_segment(annotated_dataset_root):
     policy, pre, ds, meta = _lisa(annotated_dataset_root)
+    segment, count = _runs(ds, meta)
+    assert max(count) > 1
     starts = [int(s) for s in meta.episodes["dataset_from_index"]]
     idx = list(range(len(ds)))
     batch = pre(lerobot_collate_fn([ds[i] for i in idx]))
-    offsets = policy.config.window_offsets
     for row, i in enumerate(idx):
-        e = max(k for k, s in enumerate(starts) if s <= i)
-        bounds = torch.tensor([length for _, length in EPISODES[e]]).cumsum(0).tolist()
-        for j, off in enumerate(offsets):
-            frame = max(i + off, starts[e]) - starts[e]
-            assert int(batch[SKILL_SEGMENT][row, j]) == sum(frame >= b for b in bounds)
-        assert int(batch[SKILL_SEGMENTS][row]) == len(EPISODES[e])
+        start = max(s for s in starts if s <= i)
+        for j, off in enumerate(policy.config.window_offsets):
+            assert int(batch[SKILL_SEGMENT][row, j]) == segment[max(i + off, start)]
+        assert int(batch[SKILL_SEGMENTS][row]) == count[i]
 
 
 def test_picked_samples_read_their_segments_clause_and_context_only(annotated_dataset_root):
@@ -65,13 +79,12 @@ def test_picked_samples_read_their_segments_clause_and_context_only(annotated_da
     w = window.states.shape[1]
     decision = (w - 1) - policy._phases(batch, len(idx), window.states.device)
     tasks, valid = policy._subtask_view(batch, window.tasks, window.valid, decision)
-    starts = [int(s) for s in meta.episodes["dataset_from_index"]]
-    for row, i in enumerate(idx):
-        e = max(k for k, s in enumerate(starts) if s <= i)
-        segment = int(batch[SKILL_SEGMENT][row, decision[row]])
-        assert window.tasks[row] == chain_text(EPISODES[e])
-        assert tasks[row] == SKILLS[EPISODES[e][segment][0]][1]  # the clause of the decision's subtask
-        same = batch[SKILL_SEGMENT][row] == segment
+    texts = policy.config.skill_texts  # the library's text of each skill: the demos' clause for it
+    for row in range(len(idx)):
+        skill = int(batch[SKILL_INDEX][row, decision[row]])
+        assert len(split_clauses(window.tasks[row])) == int(batch[SKILL_SEGMENTS][row]) > 1
+        assert tasks[row] == texts[skill]  # the clause of the decision's subtask
+        same = batch[SKILL_SEGMENT][row] == batch[SKILL_SEGMENT][row, decision[row]]
         assert torch.equal(valid[row], window.valid[row] & same)  # its context: that subtask's frames
     assert any(not torch.equal(valid[r], window.valid[r]) for r in range(len(idx)))  # some windows cross one
     policy.train()
