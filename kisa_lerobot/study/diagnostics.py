@@ -85,6 +85,19 @@ def one_task_episodes(task: str, n: int, seed: int) -> list:
     return [(states[int(i)], [task]) for i in rng.integers(len(states), size=n)]
 
 
+def _annotated_lisa(checkpoint: str | Path):
+    """The checkpoint's batched rollout adapter; ValueError unless it is a LISA trained on annotations,
+    the only policy whose skills name the tasks the oracle knows."""
+    from kisa_lerobot.study.rollout import CheckpointChainPolicy
+
+    adapter = CheckpointChainPolicy(checkpoint)
+    if getattr(adapter.policy.config, "skill_source", None) != "annotations":
+        raise ValueError(
+            f"{checkpoint} is not a LISA trained on annotations: only its skills name tasks the oracle knows."
+        )
+    return adapter
+
+
 def oracle_skill_success(
     checkpoint: str | Path,
     tasks: Sequence[str],
@@ -96,14 +109,10 @@ def oracle_skill_success(
     """{task: {"attempts", "successes", "rate", "category"}} for a LISA checkpoint trained on
     annotations, each task run ``episodes_per_task`` times from start states where it is possible."""
     from kisa_lerobot.sim.playtable.evaluation import evaluate
-    from kisa_lerobot.study.rollout import CheckpointChainPolicy, make_rollout_env
+    from kisa_lerobot.study.rollout import make_rollout_env
 
-    adapter = CheckpointChainPolicy(checkpoint)
+    adapter = _annotated_lisa(checkpoint)
     policy = adapter.policy
-    if getattr(policy.config, "skill_source", None) != "annotations":
-        raise ValueError(
-            f"{checkpoint} is not a LISA trained on annotations: only its skills name tasks the oracle knows."
-        )
     policy.choose_skills = lambda instructions, states, valid: oracle_skills(policy, instructions).to(
         states.device
     )
@@ -345,21 +354,12 @@ def closed_loop_skill_choice(
     (``summarise_skill_choices``), plus the run's ``avg_len`` and ``confusions``: the commonest
     (subtask's skill, executed skill) pairs as shares of the wrong steps. Where teacher-forced accuracy
     (``high_level_accuracy``) reads the demos' states, this reads the states the policy itself reaches."""
-    from kisa_lerobot.sim.playtable.evaluation import evaluate, make_vec_env
-    from kisa_lerobot.study.rollout import CheckpointChainPolicy
+    from kisa_lerobot.sim.playtable.evaluation import evaluate
+    from kisa_lerobot.study.rollout import make_rollout_env
 
-    adapter = CheckpointChainPolicy(checkpoint)
+    adapter = _annotated_lisa(checkpoint)
     cfg = adapter.policy.config
-    if getattr(cfg, "skill_source", None) != "annotations":
-        raise ValueError(f"{checkpoint} is not a LISA trained on annotations: its choices name no subtask.")
-    vec = make_vec_env(
-        num_envs,
-        True,
-        {"render": False},
-        len(chains[0][1]),
-        instruction_mode=instruction_mode,
-        phrasing=phrasing,
-    )
+    vec = make_rollout_env(num_envs, len(chains[0][1]), instruction_mode, phrasing=phrasing)
     env = _ChainTap(vec)
     policy = _SkillTap(adapter, env)
     try:

@@ -193,16 +193,26 @@ def rollout_checkpoint(
 
 
 def make_rollout_env(
-    num_envs: int, chain_length: int = 5, instruction_mode: str = "chain", use_async: bool = True
+    num_envs: int,
+    chain_length: int = 5,
+    instruction_mode: str = "chain",
+    use_async: bool = True,
+    phrasing: str = "eval",
 ):
-    """The vector env the rollouts run in (no rendering: the policies are state-based). Build it once
+    """The vector env the rollouts run in (no rendering: the policies are state-based; ``phrasing``: the
+    instructions' wording, "eval" held out or "train"). Build it once
     and pass it to ``evaluate_checkpoint`` for many checkpoints: starting worker processes costs seconds."""
     from kisa_lerobot.sim.playtable.evaluation import make_vec_env
 
     if instruction_mode not in INSTRUCTION_MODES:
         raise ValueError(f"instruction_mode must be one of {INSTRUCTION_MODES}, got {instruction_mode!r}.")
     return make_vec_env(
-        num_envs, use_async, {"render": False}, chain_length, instruction_mode=instruction_mode
+        num_envs,
+        use_async,
+        {"render": False},
+        chain_length,
+        instruction_mode=instruction_mode,
+        phrasing=phrasing,
     )
 
 
