@@ -140,30 +140,29 @@ def _decision_frames(length: int, starts: Sequence[int], horizon: int) -> list[t
     return [(f, s) for s, e in zip(bounds[:-1], bounds[1:], strict=True) for f in range(s, e, horizon)]
 
 
-def high_level_accuracy(
-    checkpoint: str | Path, dataset_root: str | Path, episodes_file: str | Path, max_episodes: int = 200
-) -> dict[str, float]:
-    """LISA's skill accuracy at the decision frames of the demos, {"<mode>/<phrasing>": accuracy}
-    for mode in (chain, subtask) and phrasing in (train, eval). ``dataset_root``: the demos'
-    ground-truth policy data (states and skill columns); ``episodes_file``: the demos'
-    ``meta/playtable_episodes.json`` (each episode's tasks and its own phrasings)."""
-    from kisa_lerobot.data import open_dataset, read_annotations
-    from kisa_lerobot.sim.playtable.chains import join_instructions
-    from kisa_lerobot.study.rollout import load_pretrained
-
-    policy, pre, _ = load_pretrained(checkpoint)
-    cfg = policy.config
-    ds = open_dataset(root=dataset_root)
-    truth = read_annotations(ds)
-    episodes = json.loads(Path(episodes_file).read_text(encoding="utf-8"))[:max_episodes]
+def demo_decisions(
+    policy, preprocessor, dataset_root: str | Path, episodes_file: str | Path, max_episodes: int = 200
+):
+    """The skill predictor's inputs at every decision frame of the demos, as at rollout, with the
+    oracle's skill there: yields ``(mode, phrasing, tasks, windows [N, T, S], valid [N, T], skills [N])``
+    per episode, for mode in (chain, subtask) and phrasing in (train, eval). Decisions fall every H
+    frames from the chain's start in chain mode, from each subtask's start in subtask mode (whose
+    window starts there too). ``dataset_root``: the demos' ground-truth policy data (states and skill
+    columns); ``episodes_file``: the demos' ``meta/playtable_episodes.json`` (each episode's tasks and
+    its own phrasings)."""
     import pyarrow.parquet as pq
 
+    from kisa_lerobot.data import open_dataset, read_annotations
+    from kisa_lerobot.sim.playtable.chains import join_instructions
+
+    cfg = policy.config
+    truth = read_annotations(open_dataset(root=dataset_root))
+    episodes = json.loads(Path(episodes_file).read_text(encoding="utf-8"))[:max_episodes]
     keys = [k for k in ("observation.state", "observation.environment_state") if k in cfg.input_features]
     tables = [
         pq.read_table(p, columns=["episode_index", *keys])
         for p in sorted((Path(dataset_root) / "data").rglob("*.parquet"))
     ]
-    hits = {f"{m}/{p}": [] for m in ("chain", "subtask") for p in ("train", "eval")}
     t = cfg.context_length
     for ep in episodes:
         e = int(ep["episode_index"])
@@ -172,7 +171,7 @@ def high_level_accuracy(
             k: np.concatenate([np.stack(r.column(k).to_pylist()) for r in rows if r.num_rows]) for k in keys
         }
         with torch.no_grad():
-            normed = pre(
+            normed = preprocessor(
                 {k: torch.from_numpy(v).float() for k, v in raw.items()} | {"task": ["x"] * len(raw[keys[0]])}
             )
         states = torch.cat([normed[k].float() for k in keys], dim=-1)
@@ -194,9 +193,24 @@ def high_level_accuracy(
                     w[t - (f - lo + 1) :] = states[lo : f + 1]
                     windows.append(w)
                     valid.append(torch.arange(t) >= t - (f - lo + 1))
-                chosen = policy.choose_skills(tasks, torch.stack(windows), torch.stack(valid))
                 target = torch.tensor([int(skills[f]) for f, _ in frames])
-                hits[f"{mode}/{phrasing}"] += (chosen.cpu() == target).tolist()
+                yield mode, phrasing, tasks, torch.stack(windows), torch.stack(valid), target
+
+
+def high_level_accuracy(
+    checkpoint: str | Path, dataset_root: str | Path, episodes_file: str | Path, max_episodes: int = 200
+) -> dict[str, float]:
+    """LISA's skill accuracy at the decision frames of the demos (``demo_decisions``),
+    {"<mode>/<phrasing>": accuracy} for mode in (chain, subtask) and phrasing in (train, eval)."""
+    from kisa_lerobot.study.rollout import load_pretrained
+
+    policy, pre, _ = load_pretrained(checkpoint)
+    hits = {f"{m}/{p}": [] for m in ("chain", "subtask") for p in ("train", "eval")}
+    for mode, phrasing, tasks, windows, valid, target in demo_decisions(
+        policy, pre, dataset_root, episodes_file, max_episodes
+    ):
+        chosen = policy.choose_skills(tasks, windows, valid)
+        hits[f"{mode}/{phrasing}"] += (chosen.cpu() == target).tolist()
     return {k: float(np.mean(v)) for k, v in hits.items()}
 
 

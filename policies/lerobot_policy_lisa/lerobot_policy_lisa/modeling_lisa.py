@@ -393,11 +393,17 @@ class LISAPolicy(PreTrainedPolicy):
         return torch.cat([skill_prefix, self.instruction_proj(pooled)[:, None]], dim=1)
 
     # ---------------------------------------------------------------- rollout
+    def skill_logits(self, tasks: list[str], states: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """The skill predictor's output at the last window position, [B, num_skills] logits with
+        annotations ([B, code_dim] before quantisation with vq); differentiable, for fine-tuning the
+        high level alone (``kisa_lerobot.study.high_level_dagger``)."""
+        text, text_mask = self._instruction(tasks, states.device)
+        return self.skill_predictor(text, text_mask, states, valid)[:, -1]
+
     @torch.no_grad()
     def choose_skills(self, tasks: list[str], states: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """High level at the last window position: skill indices [B] (annotations) or codes [B, code_dim]."""
-        text, text_mask = self._instruction(tasks, states.device)
-        out = self.skill_predictor(text, text_mask, states, valid)[:, -1]
+        out = self.skill_logits(tasks, states, valid)
         if self.vq is None:
             return out.argmax(-1)
         quantized, _, _ = self.vq(out[:, None])

@@ -1,0 +1,314 @@
+"""LISA's high level trained on the states its own rollouts reach (DAgger for the skill predictor).
+
+Why: teacher forced on the demos, LISA's skill predictor picks the annotated skill nearly always; in
+its own closed loop it runs a wrong skill in most failed subtasks (``diagnostics.closed_loop_skill_choice``).
+The states the policy reaches (a drawer left half open, the arm where no demo had it) and CALVIN's
+subtask-mode context are not the demos'. DAgger (Ross et al., 2011) for the high level: roll the policy
+out on training chains (the demos' phrasings; no chain the evaluation holds out), label every decision
+the high level took with the oracle's choice there, the skill of the subtask the chain is on, and
+fine-tune the skill predictor on the demos' decisions and every rollout's so far; repeat with the
+fine-tuned policy. The low level is left as it is: LISA's two levels are trained decoupled (no gradient
+crosses between them), so the skill predictor can be trained alone.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
+from tqdm.auto import tqdm
+
+from kisa_lerobot.sim.playtable.tasks import TASKS
+from kisa_lerobot.study.diagnostics import _annotated_lisa, _ChainTap, demo_decisions
+from kisa_lerobot.study.stages import Stage, run_stage
+
+
+@dataclass
+class Decisions:
+    """What the skill predictor read at N decisions and the oracle's skill there."""
+
+    tasks: list[str]
+    states: torch.Tensor  # [N, T, S], normalised as the policy reads them
+    valid: torch.Tensor  # [N, T] bool
+    skills: torch.Tensor  # [N] int64, indices in the checkpoint's library
+
+    def __len__(self) -> int:
+        return len(self.tasks)
+
+    @classmethod
+    def cat(cls, parts: Sequence[Decisions]) -> Decisions:
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            raise ValueError("No decisions to join: every part is empty.")
+        return cls(
+            [t for p in parts for t in p.tasks],
+            torch.cat([p.states for p in parts]),
+            torch.cat([p.valid for p in parts]),
+            torch.cat([p.skills for p in parts]),
+        )
+
+    def save(self, directory: Path) -> None:
+        directory.mkdir(parents=True, exist_ok=True)
+        save_file(
+            {"states": self.states.contiguous(), "valid": self.valid.contiguous(), "skills": self.skills},
+            str(directory / "decisions.safetensors"),
+        )
+        (directory / "decisions_tasks.json").write_text(json.dumps(self.tasks), encoding="utf-8")
+
+    @classmethod
+    def load(cls, directory: Path) -> Decisions:
+        t = load_file(str(directory / "decisions.safetensors"))
+        tasks = json.loads((directory / "decisions_tasks.json").read_text(encoding="utf-8"))
+        return cls(tasks, t["states"], t["valid"], t["skills"])
+
+
+class _DecisionRecorder:
+    """A chain policy adapter that records every decision LISA's high level takes on a live row (its
+    instruction, state window and validity, as ``choose_skills`` gets them) with the oracle's skill:
+    that of the subtask the row's chain is on (``_ChainTap``)."""
+
+    def __init__(self, adapter, env: _ChainTap):
+        self.adapter, self.env = adapter, env
+        policy = adapter.policy
+        self.names = list(policy.config.skill_names)
+        self._choose = policy.choose_skills
+        policy.choose_skills = self._record
+        self._oracle: list[int] = []
+        self.parts: list[Decisions] = []
+
+    def __getattr__(self, name):
+        return getattr(self.adapter, name)
+
+    def reset(self, batch_indices) -> None:
+        self.adapter.reset(batch_indices)
+
+    def act(self, obs, instructions):
+        env = self.env
+        self._oracle = [
+            self.names.index(TASKS[env.tasks[i][env.k[i]]].skill)
+            if text and env.tasks[i] is not None and env.k[i] < len(env.tasks[i])
+            else -1
+            for i, text in enumerate(instructions)
+        ]
+        return self.adapter.act(obs, instructions)
+
+    def _record(self, tasks: list[str], states: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        policy = self.adapter.policy
+        # a row decides when its step count since its restart is a multiple of H (as in _chunk)
+        due = torch.remainder(policy.history.steps.cpu(), policy.config.horizon) == 0
+        oracle = torch.tensor(self._oracle, dtype=torch.long)
+        rows = (due & (oracle >= 0)).nonzero().reshape(-1)
+        if len(rows):
+            self.parts.append(
+                Decisions(
+                    [tasks[i] for i in rows.tolist()],
+                    states.cpu()[rows].clone(),
+                    valid.cpu()[rows].clone(),
+                    oracle[rows],
+                )
+            )
+        return self._choose(tasks, states, valid)
+
+
+def rollout_decisions(
+    checkpoint: str | Path,
+    chains: Sequence,
+    instruction_mode: str,
+    seed: int = 0,
+    num_envs: int = 2,
+    progress: bool = True,
+) -> tuple[Decisions, float]:
+    """The decisions a LISA checkpoint (trained on annotations) takes running ``chains`` under CALVIN's
+    protocol, instructed in the demos' phrasings, each labelled with the oracle's skill; and the run's
+    average length."""
+    from kisa_lerobot.sim.playtable.evaluation import evaluate
+    from kisa_lerobot.study.rollout import make_rollout_env
+
+    adapter = _annotated_lisa(checkpoint)
+    vec = make_rollout_env(num_envs, len(chains[0][1]), instruction_mode, phrasing="train")
+    env = _ChainTap(vec)
+    recorder = _DecisionRecorder(adapter, env)
+    try:
+        res = evaluate(recorder, env, list(chains), seed=seed, progress=progress)
+    finally:
+        vec.close()
+    # out of inference mode, so the fine-tuning can backpropagate through ops on them
+    return Decisions.cat(recorder.parts), float(res.avg_len)
+
+
+def demo_training_decisions(
+    policy, preprocessor, dataset_root: str | Path, episodes_file: str | Path, max_episodes: int = 200
+) -> Decisions:
+    """The demos' own decisions in both instruction modes, in their own phrasings (what the skill
+    predictor was trained on), so fine-tuning on rollouts does not forget them."""
+    parts = [
+        Decisions(list(tasks), windows, valid, skills)
+        for mode, phrasing, tasks, windows, valid, skills in demo_decisions(
+            policy, preprocessor, dataset_root, episodes_file, max_episodes
+        )
+        if phrasing == "train"
+    ]
+    return Decisions.cat(parts)
+
+
+def fine_tune_skill_predictor(
+    policy,
+    data: Decisions,
+    steps: int,
+    batch_size: int = 256,
+    lr: float | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> list[float]:
+    """Cross-entropy on the oracle's skills for ``policy.skill_predictor`` alone (Adam at ``lr``,
+    default the policy's ``skill_predictor_lr``), batches drawn uniformly from ``data``; the rest of
+    the policy is not touched. Returns the loss of every step; the policy is left in eval mode."""
+    if steps < 1 or len(data) == 0:
+        raise ValueError(
+            f"Fine-tuning needs steps >= 1 and decisions, got {steps} steps, {len(data)} decisions."
+        )
+    if int(data.skills.min()) < 0 or int(data.skills.max()) >= policy.config.num_skills:
+        raise ValueError(
+            f"Decision labels span [{int(data.skills.min())}, {int(data.skills.max())}], outside the "
+            f"checkpoint's {policy.config.num_skills} skills."
+        )
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    device = next(policy.parameters()).device
+    states, valid, skills = data.states.clone(), data.valid.clone(), data.skills.clone()
+    optim = torch.optim.Adam(policy.skill_predictor.parameters(), lr=lr or policy.config.skill_predictor_lr)
+    losses = []
+    policy.train()
+    try:
+        for _ in tqdm(range(steps), desc="high level", disable=not progress):
+            idx = torch.randint(len(data), (min(batch_size, len(data)),), generator=gen)
+            logits = policy.skill_logits(
+                [data.tasks[i] for i in idx.tolist()], states[idx].to(device), valid[idx].to(device)
+            )
+            loss = F.cross_entropy(logits, skills[idx].to(device))
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            optim.step()
+            losses.append(float(loss.detach()))
+    finally:
+        policy.eval()
+    return losses
+
+
+def save_policy_like(policy, source: Path, target: Path) -> Path:
+    """Write ``policy`` as a LeRobot ``pretrained_model`` folder at ``target`` (safetensors + JSON
+    config), with the processors of the checkpoint at ``source``; atomically (a temporary folder renamed)."""
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(source, tmp)
+    policy.save_pretrained(tmp)
+    shutil.rmtree(target, ignore_errors=True)
+    tmp.rename(target)
+    return target
+
+
+def training_chains(n: int, seed: int, tasks, eval_chains: Sequence) -> list:
+    """``n`` 5-task chains for the rollouts, none beginning like an evaluation chain from the same
+    start state (the demos' own rule, ``eval_chain_overlap``)."""
+    from kisa_lerobot.sim.playtable.chains import eval_chain_keys, eval_chain_overlap, sample_chains
+
+    keys = eval_chain_keys(eval_chains)
+    out, draw = [], 0
+    while len(out) < n:
+        batch = sample_chains(2 * n, seed + 7919 * draw, 5, tasks=tasks)
+        out += [c for c in batch if eval_chain_overlap(c[0], c[1], keys) == 0]
+        draw += 1
+    return out[:n]
+
+
+@dataclass
+class DaggerSettings:
+    rounds: int = 2
+    chains_per_round: int = 40
+    """Training chains rolled out per round and instruction mode (new chains every round)."""
+    modes: tuple[str, ...] = ("subtask", "chain")
+    steps: int = 1500
+    """Fine-tuning steps of the skill predictor per round."""
+    batch_size: int = 256
+    lr: float | None = None
+    """Adam's learning rate (None: the checkpoint's skill_predictor_lr)."""
+    max_demo_episodes: int = 200
+    num_envs: int = 8
+    seed: int = 0
+    progress: bool = True
+
+
+def _round(
+    policy, source: Path, current: Path, chains: Sequence, seen: Decisions, d: Path, s: DaggerSettings, r: int
+) -> dict:
+    """One DAgger round: ``current`` rolls out ``chains`` in each mode, the decisions are saved, the
+    skill predictor of ``policy`` is fine-tuned on them and ``seen``, and saved at ``d/pretrained_model``."""
+    parts, lengths = [], {}
+    for i, mode in enumerate(s.modes):
+        got, lengths[mode] = rollout_decisions(
+            current, chains, mode, s.seed + 100_000 * r + 10_000 * i, s.num_envs, s.progress
+        )
+        parts.append(got)
+    Decisions.cat(parts).save(d)
+    losses = fine_tune_skill_predictor(
+        policy, Decisions.cat([seen, *parts]), s.steps, s.batch_size, s.lr, s.seed + r, s.progress
+    )
+    save_policy_like(policy, source, d / "pretrained_model")
+    return {
+        "rollout_avg_len": lengths,
+        "decisions": sum(len(p) for p in parts),
+        "final_loss": float(np.mean(losses[-50:])),
+    }
+
+
+def dagger_high_level(
+    checkpoint: str | Path,
+    output_dir: str | Path,
+    dataset_root: str | Path,
+    episodes_file: str | Path,
+    chains: Sequence,
+    settings: DaggerSettings,
+) -> Path:
+    """``settings.rounds`` DAgger rounds for a LISA checkpoint's high level; each round is a resumable
+    stage under ``output_dir/round<r>`` (its rollouts' decisions and its checkpoint). ``chains``: at
+    least ``rounds * chains_per_round`` training chains. Returns the last round's ``pretrained_model``."""
+    from kisa_lerobot.study.rollout import load_pretrained, resolve_pretrained_dir
+
+    s = settings
+    source = resolve_pretrained_dir(checkpoint)
+    out = Path(output_dir)
+    need = s.rounds * s.chains_per_round
+    if len(chains) < need:
+        raise ValueError(
+            f"{s.rounds} rounds of {s.chains_per_round} chains need {need} chains, got {len(chains)}."
+        )
+    policy, pre, _ = load_pretrained(source)
+    demos = demo_training_decisions(policy, pre, dataset_root, episodes_file, s.max_demo_episodes)
+    current, rollouts = source, []
+    for r in range(s.rounds):
+        d = out / f"round{r}"
+        these = list(chains[r * s.chains_per_round : (r + 1) * s.chains_per_round])
+        conf = {
+            "checkpoint": str(source),
+            "round": r,
+            "chains": [[c[0].__repr__(), list(c[1])] for c in these],
+            **{k: v for k, v in vars(s).items() if k != "progress"},
+        }
+
+        run_stage(
+            Stage(f"high_level_dagger/round{r}", d, conf),
+            partial(_round, policy, source, current, these, Decisions.cat([demos, *rollouts]), d, s, r),
+        )
+        rollouts.append(Decisions.load(d))
+        current = d / "pretrained_model"
+        if r + 1 < s.rounds:  # the next round fine-tunes the weights this round saved
+            policy, _, _ = load_pretrained(current)
+    return Path(current)
