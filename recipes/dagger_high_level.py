@@ -9,7 +9,7 @@ Reads the study at ``--output_dir`` (``train_lisa_kisa.py`` with the same flags 
 phrasings, none beginning like an evaluation chain; the evaluation is the study's (its chains, the
 held-out phrasings, both instruction modes). Writes ``high_level_dagger/`` in the study's (or the
 arm's) folder: per method and seed the rounds' decisions and checkpoints, ``eval/<mode>/...``, and
-``results.md`` (average length before and after, per mode).
+``results.{md,csv,png}`` (success at 1..5 and average length before and after, per mode).
 """
 
 from __future__ import annotations
@@ -45,16 +45,14 @@ class DaggerConfig(StudyConfig):
 
 
 def run(cfg: DaggerConfig) -> dict:
-    import json
     from pathlib import Path
-
-    import numpy as np
 
     from kisa_lerobot.sim.playtable.chain_files import load_chains
     from kisa_lerobot.sim.playtable.tasks import task_set
     from kisa_lerobot.study.config import resolve
     from kisa_lerobot.study.high_level_dagger import DaggerSettings, dagger_high_level, training_chains
-    from kisa_lerobot.study.pipeline import stage_eval
+    from kisa_lerobot.study.pipeline import MODE_TITLES, stage_eval
+    from kisa_lerobot.study.results import bar_plot, markdown_table, summarise_methods, write_csv
 
     r = resolve(cfg)
     root = Path(r.output_dir)
@@ -96,34 +94,31 @@ def run(cfg: DaggerConfig) -> dict:
                 settings,
             )
     files = stage_eval(r, out, eval_chains_path, ckpts)
-
-    def avg_len(path: Path) -> float:
-        return float(json.loads(path.read_text(encoding="utf-8"))["avg_len"])
-
-    lines = [
-        "## LISA's high level fine-tuned on its own rollouts (DAgger)",
-        "",
-        "| mode | method | before | after |",
-        "|---|---|---|---|",
-    ]
+    groups, tables = {}, []
     for mode, per_method in files.items():
-        for m, per_seed in per_method.items():
-            before = [avg_len(runs / "eval" / mode / m / f"seed{s}" / "result.json") for s in per_seed]
-            after = [avg_len(p) for p in per_seed.values()]
-            cells = [
-                f"{np.mean(v):.2f} ± {np.std(v, ddof=1 if len(v) > 1 else 0):.2f} ({'/'.join(f'{x:.2f}' for x in v)})"
-                for v in (before, after)
-            ]
-            lines.append(f"| {mode} | {m} | {cells[0]} | {cells[1]} |")
-    lines += [
-        "",
-        f"- {cfg.rounds} rounds x {cfg.chains_per_round} training chains per mode, {cfg.dagger_steps} steps x "
-        f"{cfg.dagger_batch_size} per round; average length on the study's {len(eval_chains)} chains, held-out "
-        f"phrasings, mean ± std over {r.policy_seeds} seeds.",
+        before = {
+            f"{m}:before": {s: runs / "eval" / mode / m / f"seed{s}" / "result.json" for s in per_seed}
+            for m, per_seed in per_method.items()
+        }
+        after = {f"{m}:dagger": per_seed for m, per_seed in per_method.items()}
+        groups[mode] = summarise_methods({**before, **after}, {})
+        tables.append(markdown_table(groups[mode], f"{MODE_TITLES[mode]}: before / after DAgger"))
+    notes = [
+        f"- {cfg.rounds} rounds x {cfg.chains_per_round} training chains per mode (the demos' phrasings), "
+        f"{cfg.dagger_steps} steps x {cfg.dagger_batch_size} per round; the study's {len(eval_chains)} "
+        f"evaluation chains in held-out phrasings, mean ± std over {r.policy_seeds} seeds.",
     ]
-    (out / "results.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
-    print("\n".join(lines))
-    return {"md": out / "results.md", "eval": files}
+    text = (
+        "## LISA's high level fine-tuned on its own rollouts (DAgger)\n\n"
+        + "\n".join(tables)
+        + "\n"
+        + "\n".join(notes)
+    )
+    (out / "results.md").write_text(text + "\n", encoding="utf-8")
+    write_csv(groups, out / "results.csv")
+    bar_plot(groups, out / "results.png", "LISA's high level before / after DAgger: mean ± std over seeds")
+    print(text)
+    return {"md": out / "results.md", "png": out / "results.png", "eval": files}
 
 
 @command("dagger_high_level.py")

@@ -290,25 +290,34 @@ def dagger_high_level(
         raise ValueError(
             f"{s.rounds} rounds of {s.chains_per_round} chains need {need} chains, got {len(chains)}."
         )
-    policy, pre, _ = load_pretrained(source)
-    demos = demo_training_decisions(policy, pre, dataset_root, episodes_file, s.max_demo_episodes)
-    current, rollouts = source, []
+    stages, parts = [], []
     for r in range(s.rounds):
-        d = out / f"round{r}"
         these = list(chains[r * s.chains_per_round : (r + 1) * s.chains_per_round])
         conf = {
             "checkpoint": str(source),
             "round": r,
-            "chains": [[c[0].__repr__(), list(c[1])] for c in these],
+            "chains": [[repr(c[0]), list(c[1])] for c in these],
             **{k: v for k, v in vars(s).items() if k != "progress"},
         }
-
-        run_stage(
-            Stage(f"high_level_dagger/round{r}", d, conf),
-            partial(_round, policy, source, current, these, Decisions.cat([demos, *rollouts]), d, s, r),
-        )
-        rollouts.append(Decisions.load(d))
-        current = d / "pretrained_model"
-        if r + 1 < s.rounds:  # the next round fine-tunes the weights this round saved
-            policy, _, _ = load_pretrained(current)
-    return Path(current)
+        stages.append(Stage(f"high_level_dagger/round{r}", out / f"round{r}", conf))
+        parts.append(these)
+    todo = [r for r, stage in enumerate(stages) if not stage.is_done()]
+    for stage in stages[: todo[0] if todo else None]:
+        print(f"[skip] {stage.name}: done ({stage.directory})")
+    if todo:
+        first = todo[0]  # rounds before it are done: resume from the weights the last one saved
+        current = source if first == 0 else stages[first - 1].directory / "pretrained_model"
+        policy, pre, _ = load_pretrained(current)
+        seen = [demo_training_decisions(policy, pre, dataset_root, episodes_file, s.max_demo_episodes)]
+        seen += [Decisions.load(stage.directory) for stage in stages[:first]]
+        for r in range(first, s.rounds):
+            stage = stages[r]
+            run_stage(
+                stage,
+                partial(
+                    _round, policy, source, current, parts[r], Decisions.cat(seen), stage.directory, s, r
+                ),
+            )
+            seen.append(Decisions.load(stage.directory))
+            current = stage.directory / "pretrained_model"
+    return stages[-1].directory / "pretrained_model"

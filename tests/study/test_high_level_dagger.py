@@ -136,6 +136,14 @@ def test_dagger_recipe_beside_a_finished_study(study_run):
         res = json.loads((out / "eval" / mode / "lisa_gt" / "seed0" / "result.json").read_text())
         assert len(res["chains"]) == len(load_chains(root / "eval_chains" / "chains.json"))
     table = (out / "results.md").read_text()
-    assert "| subtask | lisa_gt |" in table and "| chain | lisa_gt |" in table
+    assert table.count("| lisa_gt:before | 1 |") == 2 and table.count("| lisa_gt:dagger | 1 |") == 2
+    rows = (out / "results.csv").read_text().splitlines()[1:]
+    assert sorted(r.split(",")[1] for r in rows) == [
+        "lisa_gt:before",
+        "lisa_gt:before",
+        "lisa_gt:dagger",
+        "lisa_gt:dagger",
+    ]
+    assert (out / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     again = subprocess.run(args, cwd=REPO, env=ENV, capture_output=True, text=True, timeout=900)
     assert again.returncode == 0 and "[skip] high_level_dagger/round1" in again.stdout  # resumable
