@@ -1,9 +1,9 @@
 """LISA's high level trained on the states its own rollouts reach (DAgger for the skill predictor).
 
 Why: teacher forced on the demos, LISA's skill predictor picks the annotated skill nearly always; in
-its own closed loop it runs a wrong skill in most failed subtasks (``diagnostics.closed_loop_skill_choice``).
-The states the policy reaches (a drawer left half open, the arm where no demo had it) and CALVIN's
-subtask-mode context are not the demos'. DAgger (Ross et al., 2011) for the high level: roll the policy
+its own closed loop it can run a wrong skill in most failed subtasks (``diagnostics.closed_loop_skill_choice``
+measures it): the states the policy reaches (a drawer left half open, the arm where no demo had it) and
+CALVIN's subtask-mode context are not the demos'. DAgger (Ross et al., 2011) for the high level: roll the policy
 out on training chains (the demos' phrasings; no chain the evaluation holds out), label every decision
 the high level took with the oracle's choice there, the skill of the subtask the chain is on, and
 fine-tune the skill predictor on the demos' decisions and every rollout's so far; repeat with the
