@@ -141,11 +141,16 @@ def _decision_frames(length: int, starts: Sequence[int], horizon: int) -> list[t
 
 
 def demo_decisions(
-    policy, preprocessor, dataset_root: str | Path, episodes_file: str | Path, max_episodes: int = 200
+    policy,
+    preprocessor,
+    dataset_root: str | Path,
+    episodes_file: str | Path,
+    max_episodes: int = 200,
+    phrasings: Sequence[str] = ("train", "eval"),
 ):
     """The skill predictor's inputs at every decision frame of the demos, as at rollout, with the
     oracle's skill there: yields ``(mode, phrasing, tasks, windows [N, T, S], valid [N, T], skills [N])``
-    per episode, for mode in (chain, subtask) and phrasing in (train, eval). Decisions fall every H
+    per episode, for mode in (chain, subtask) and each of ``phrasings``. Decisions fall every H
     frames from the chain's start in chain mode, from each subtask's start in subtask mode (whose
     window starts there too). ``dataset_root``: the demos' ground-truth policy data (states and skill
     columns); ``episodes_file``: the demos' ``meta/playtable_episodes.json`` (each episode's tasks and
@@ -177,13 +182,14 @@ def demo_decisions(
         states = torch.cat([normed[k].float() for k in keys], dim=-1)
         skills = truth[e].skill_index
         starts = [0, *[k + 1 for k in ep["keyframes"][:-1]]]
-        phrasings = {
+        wordings = {
             "train": list(ep["instructions"]),
             "eval": [TASKS[n].phrase("eval") for n in ep["tasks"]],
         }
         for mode in ("chain", "subtask"):
             frames = _decision_frames(len(skills), starts if mode == "subtask" else [0], cfg.horizon)
-            for phrasing, texts in phrasings.items():
+            for phrasing in phrasings:
+                texts = wordings[phrasing]
                 tasks, windows, valid = [], [], []
                 for f, s in frames:
                     k = sum(f >= x for x in starts) - 1  # the subtask this frame belongs to
@@ -353,6 +359,33 @@ def summarise_skill_choices(
     }
 
 
+def tapped_rollout(
+    checkpoint: str | Path,
+    chains: Sequence,
+    instruction_mode: str,
+    phrasing: str,
+    seed: int,
+    num_envs: int,
+    progress: bool,
+    tap,
+):
+    """A LISA checkpoint trained on annotations run on ``chains`` under CALVIN's protocol, its vector env
+    seen through ``_ChainTap`` and its adapter wrapped by ``tap(adapter, env)`` (a recorder of what the
+    high level does): (the EvalResult, the env tap, the wrapped adapter)."""
+    from kisa_lerobot.sim.playtable.evaluation import evaluate
+    from kisa_lerobot.study.rollout import make_rollout_env
+
+    adapter = _annotated_lisa(checkpoint)
+    vec = make_rollout_env(num_envs, len(chains[0][1]), instruction_mode, phrasing=phrasing)
+    env = _ChainTap(vec)
+    policy = tap(adapter, env)
+    try:
+        res = evaluate(policy, env, list(chains), seed=seed, progress=progress)
+    finally:
+        vec.close()
+    return res, env, policy
+
+
 def closed_loop_skill_choice(
     checkpoint: str | Path,
     chains: Sequence,
@@ -368,18 +401,10 @@ def closed_loop_skill_choice(
     (``summarise_skill_choices``), plus the run's ``avg_len`` and ``confusions``: the commonest
     (subtask's skill, executed skill) pairs as shares of the wrong steps. Where teacher-forced accuracy
     (``high_level_accuracy``) reads the demos' states, this reads the states the policy itself reaches."""
-    from kisa_lerobot.sim.playtable.evaluation import evaluate
-    from kisa_lerobot.study.rollout import make_rollout_env
-
-    adapter = _annotated_lisa(checkpoint)
-    cfg = adapter.policy.config
-    vec = make_rollout_env(num_envs, len(chains[0][1]), instruction_mode, phrasing=phrasing)
-    env = _ChainTap(vec)
-    policy = _SkillTap(adapter, env)
-    try:
-        res = evaluate(policy, env, list(chains), seed=seed, progress=progress)
-    finally:
-        vec.close()
+    res, env, policy = tapped_rollout(
+        checkpoint, chains, instruction_mode, phrasing, seed, num_envs, progress, _SkillTap
+    )
+    cfg = policy.adapter.policy.config
     attempts = [
         (tasks, k, chosen, env.outcomes.get(key, False)) for key, (tasks, k, chosen) in policy.chosen.items()
     ]

@@ -27,7 +27,7 @@ from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
 from kisa_lerobot.sim.playtable.tasks import TASKS
-from kisa_lerobot.study.diagnostics import _annotated_lisa, _ChainTap, demo_decisions
+from kisa_lerobot.study.diagnostics import _ChainTap, demo_decisions, tapped_rollout
 from kisa_lerobot.study.stages import Stage, run_stage
 
 
@@ -129,18 +129,10 @@ def rollout_decisions(
     """The decisions a LISA checkpoint (trained on annotations) takes running ``chains`` under CALVIN's
     protocol, instructed in the demos' phrasings, each labelled with the oracle's skill; and the run's
     average length."""
-    from kisa_lerobot.sim.playtable.evaluation import evaluate
-    from kisa_lerobot.study.rollout import make_rollout_env
-
-    adapter = _annotated_lisa(checkpoint)
-    vec = make_rollout_env(num_envs, len(chains[0][1]), instruction_mode, phrasing="train")
-    env = _ChainTap(vec)
-    recorder = _DecisionRecorder(adapter, env)
-    try:
-        res = evaluate(recorder, env, list(chains), seed=seed, progress=progress)
-    finally:
-        vec.close()
-    # out of inference mode, so the fine-tuning can backpropagate through ops on them
+    res, _, recorder = tapped_rollout(
+        checkpoint, chains, instruction_mode, "train", seed, num_envs, progress, _DecisionRecorder
+    )
+    # joined out of inference mode, so the fine-tuning can backpropagate through ops on them
     return Decisions.cat(recorder.parts), float(res.avg_len)
 
 
@@ -151,10 +143,9 @@ def demo_training_decisions(
     predictor was trained on), so fine-tuning on rollouts does not forget them."""
     parts = [
         Decisions(list(tasks), windows, valid, skills)
-        for mode, phrasing, tasks, windows, valid, skills in demo_decisions(
-            policy, preprocessor, dataset_root, episodes_file, max_episodes
+        for _, _, tasks, windows, valid, skills in demo_decisions(
+            policy, preprocessor, dataset_root, episodes_file, max_episodes, phrasings=("train",)
         )
-        if phrasing == "train"
     ]
     return Decisions.cat(parts)
 
