@@ -27,6 +27,7 @@ from kisa_lerobot.cli import ConfigError, command  # noqa: E402
 from kisa_lerobot.study.ab import Arm  # noqa: E402
 from kisa_lerobot.study.config import StudyConfig  # noqa: E402
 
+ANNOTATED_LISA = ("lisa_weak", "lisa_kisa", "lisa_gt", "lisa_weak_lib", "lisa_kisa_lib")
 ARMS: dict[str, Arm] = {
     "default": Arm(),
     # ACT's chunks and temporal ensembling (its default coefficient)
@@ -39,6 +40,16 @@ ARMS: dict[str, Arm] = {
     # subtask's start) for 30 % of the samples (the default since issue 31), or on the chain instruction only
     "subtask_clauses": Arm(("--policy.subtask_instruction_prob=0.3",), only=("lisa_gt",)),
     "chain_instruction_only": Arm(("--policy.subtask_instruction_prob=0.0",), only=("lisa_gt",)),
+    # the skill predictor also reads its previous decision's skill (LISA on annotations)
+    "skill_memory": Arm(
+        ("--policy.skill_memory=true",),
+        only=ANNOTATED_LISA,
+    ),
+    "skill_memory_steps_x2": Arm(
+        ("--policy.skill_memory=true",),
+        steps=2.0,
+        only=ANNOTATED_LISA,
+    ),
     # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),
     "steps_x5": Arm(steps=5.0),

@@ -113,9 +113,9 @@ def oracle_skill_success(
 
     adapter = _annotated_lisa(checkpoint)
     policy = adapter.policy
-    policy.choose_skills = lambda instructions, states, valid: oracle_skills(policy, instructions).to(
-        states.device
-    )
+    policy.choose_skills = lambda instructions, states, valid, previous=None: oracle_skills(
+        policy, instructions
+    ).to(states.device)
     vec = make_rollout_env(num_envs, 1, "subtask")
     out = {}
     try:
@@ -149,8 +149,9 @@ def demo_decisions(
     phrasings: Sequence[str] = ("train", "eval"),
 ):
     """The skill predictor's inputs at every decision frame of the demos, as at rollout, with the
-    oracle's skill there: yields ``(mode, phrasing, tasks, windows [N, T, S], valid [N, T], skills [N])``
-    per episode, for mode in (chain, subtask) and each of ``phrasings``. Decisions fall every H
+    oracle's skill there: yields ``(mode, phrasing, tasks, windows [N, T, S], valid [N, T], skills [N],
+    previous [N])`` per episode (``previous``: the oracle's skill at the decision before in the same
+    history, ``num_skills`` where there is none, what a ``skill_memory`` predictor reads), for mode in (chain, subtask) and each of ``phrasings``. Decisions fall every H
     frames from the chain's start in chain mode, from each subtask's start in subtask mode (whose
     window starts there too). ``dataset_root``: the demos' ground-truth policy data (states and skill
     columns); ``episodes_file``: the demos' ``meta/playtable_episodes.json`` (each episode's tasks and
@@ -200,7 +201,11 @@ def demo_decisions(
                     windows.append(w)
                     valid.append(torch.arange(t) >= t - (f - lo + 1))
                 target = torch.tensor([int(skills[f]) for f, _ in frames])
-                yield mode, phrasing, tasks, torch.stack(windows), torch.stack(valid), target
+                previous = torch.tensor(
+                    [int(skills[f - cfg.horizon]) if f - cfg.horizon >= s else -1 for f, s in frames]
+                )
+                previous = torch.where(previous < 0, cfg.num_skills, previous)
+                yield mode, phrasing, tasks, torch.stack(windows), torch.stack(valid), target, previous
 
 
 def high_level_accuracy(
@@ -212,10 +217,11 @@ def high_level_accuracy(
 
     policy, pre, _ = load_pretrained(checkpoint)
     hits = {f"{m}/{p}": [] for m in ("chain", "subtask") for p in ("train", "eval")}
-    for mode, phrasing, tasks, windows, valid, target in demo_decisions(
+    for mode, phrasing, tasks, windows, valid, target, previous in demo_decisions(
         policy, pre, dataset_root, episodes_file, max_episodes
     ):
-        chosen = policy.choose_skills(tasks, windows, valid)
+        memory = (previous,) if policy.config.skill_memory else ()
+        chosen = policy.choose_skills(tasks, windows, valid, *memory)
         hits[f"{mode}/{phrasing}"] += (chosen.cpu() == target).tolist()
     return {k: float(np.mean(v)) for k, v in hits.items()}
 

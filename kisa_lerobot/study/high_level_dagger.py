@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
+from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.sim.playtable.tasks import TASKS
 from kisa_lerobot.study.diagnostics import _ChainTap, demo_decisions, tapped_rollout
 from kisa_lerobot.study.stages import Stage, run_stage
@@ -78,6 +79,12 @@ class _DecisionRecorder:
     def __init__(self, adapter, env: _ChainTap):
         self.adapter, self.env = adapter, env
         policy = adapter.policy
+        if policy.config.skill_memory:
+            raise ConfigError(
+                "High-level DAgger records (instruction, states) decisions; a LISA trained with "
+                "--policy.skill_memory=true also reads its previous choice, which they do not keep: "
+                "run it on a checkpoint trained without skill memory."
+            )
         self.names = list(policy.config.skill_names)
         self._choose = policy.choose_skills
         policy.choose_skills = self._record
@@ -143,7 +150,7 @@ def demo_training_decisions(
     predictor was trained on), so fine-tuning on rollouts does not forget them."""
     parts = [
         Decisions(list(tasks), windows, valid, skills)
-        for _, _, tasks, windows, valid, skills in demo_decisions(
+        for _, _, tasks, windows, valid, skills, _ in demo_decisions(
             policy, preprocessor, dataset_root, episodes_file, max_episodes, phrasings=("train",)
         )
     ]

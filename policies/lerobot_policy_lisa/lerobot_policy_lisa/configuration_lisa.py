@@ -65,6 +65,13 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     show it. Applies with skill_source=annotations (skill discovery has no segments to cut at); a
     sample whose instruction has another number of clauses than its episode has skill segments keeps
     the whole instruction. 0 = the chain instruction only (the paper)."""
+    skill_memory: bool = False
+    """The skill predictor also reads the skill its previous decision chose (a learned "none" at a row's
+    first decision, after a restart, or where the demos' frame is unlabelled): a chain instruction then
+    only asks it whether the current clause is done, not which of the clauses it is on, which the
+    states alone leave open on unseen compositions. Trained on the annotated skill of the previous
+    decision frame (teacher forcing; the training window reaches ``horizon`` frames further back).
+    skill_source=annotations with skill_context=rollout only."""
     max_instruction_tokens: int = 64
     """MiniLM tokens of the instruction the skill predictor reads; a 5-task Playtable chain instruction
     is ~40 tokens, so 32 would cut off its last task(s)."""
@@ -137,15 +144,21 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
                 "--policy.vq_bc_positions=all conditions each position on the code chosen at rollout's context "
                 "for it: use it with --policy.skill_context=rollout, or set --policy.vq_bc_positions=governed."
             )
+        if self.skill_memory and (self.skill_source != "annotations" or self.skill_context != "rollout"):
+            raise ValueError(
+                "--policy.skill_memory=true feeds the skill predictor the annotated skill of its previous "
+                "decision: use it with --policy.skill_source=annotations and --policy.skill_context=rollout."
+            )
         self.check_sizes()
 
     @property
     def window_offsets(self) -> list[int]:
         """The training window: the low level's ``context_length`` frames, reaching back far enough that
-        the skill predictor's rollout context at the last decision (and, with vq_bc_positions=all, at the
-        one before) is in it."""
+        the skill predictor's rollout context at the last decision (and, with vq_bc_positions=all or
+        skill_memory, at the one before) is in it."""
         reach = self.context_length
         if self.skill_context == "rollout":
-            decisions = 2 if self.skill_source == "vq" and self.vq_bc_positions == "all" else 1
+            two = self.skill_memory or (self.skill_source == "vq" and self.vq_bc_positions == "all")
+            decisions = 2 if two else 1
             reach += decisions * self.horizon - 1
         return list(range(1 - reach, 1))

@@ -69,7 +69,8 @@ class SkillPredictor(nn.Module):
     Instruction tokens carry a learned position embedding of their own: in a chain instruction the
     order of the clauses is what says which skill comes first, and MiniLM's contextual states keep
     little of the token order (without it the first skill of an unseen chain is often wrong;
-    docs/results.md)."""
+    docs/results.md). With ``memory_skills`` (``skill_memory``) every state token also carries the
+    embedding of the skill the previous decision chose (index ``memory_skills`` = none)."""
 
     def __init__(
         self,
@@ -81,8 +82,10 @@ class SkillPredictor(nn.Module):
         n_layers: int,
         dropout: float,
         max_text_tokens: int = 64,
+        memory_skills: int | None = None,
     ):
         super().__init__()
+        self.embed_memory = None if memory_skills is None else nn.Embedding(memory_skills + 1, d_model)
         self.embed_text = nn.Linear(TEXT_DIM, d_model)
         self.embed_text_position = nn.Embedding(max_text_tokens, d_model)
         self.embed_state = nn.Linear(state_dim, d_model)
@@ -94,14 +97,30 @@ class SkillPredictor(nn.Module):
         self.head = nn.Linear(d_model, out_dim)
 
     def forward(
-        self, text: torch.Tensor, text_mask: torch.Tensor, states: torch.Tensor, valid: torch.Tensor
+        self,
+        text: torch.Tensor,
+        text_mask: torch.Tensor,
+        states: torch.Tensor,
+        valid: torch.Tensor,
+        previous: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """text [B,L,384], text_mask [B,L], states [B,T,S], valid [B,T] -> outputs at every state [B,T,out]."""
+        """text [B,L,384], text_mask [B,L], states [B,T,S], valid [B,T], previous [B] (the previous
+        decision's skill, with ``memory_skills``) -> outputs at every state [B,T,out]."""
+        if (self.embed_memory is None) != (previous is None):
+            raise ValueError(
+                "This skill predictor was built "
+                + ("without" if self.embed_memory is None else "with")
+                + " skill_memory: pass `previous` (the previous decision's skill, or the none index) exactly "
+                "when the policy's config has skill_memory=true."
+            )
         t = states.shape[1]
         pos = self.embed_position(torch.arange(t, device=states.device))[None]
         text_pos = self.embed_text_position(torch.arange(text.shape[1], device=text.device))[None]
         text_tokens = self.input_norm(self.embed_text(text) + text_pos + self.embed_type.weight[0])
-        state_tokens = self.input_norm(self.embed_state(states) + pos + self.embed_type.weight[1])
+        state_in = self.embed_state(states) + pos + self.embed_type.weight[1]
+        if previous is not None:
+            state_in = state_in + self.embed_memory(previous.long())[:, None]
+        state_tokens = self.input_norm(state_in)
         hidden = encode_after_prefix(self.encoder, text_tokens, ~text_mask, state_tokens, ~valid)
         return self.head(self.output_norm(hidden))
 
@@ -140,6 +159,7 @@ class LISAPolicy(PreTrainedPolicy):
             config.skill_predictor_layers,
             config.dropout,
             config.max_instruction_tokens,
+            memory_skills=config.num_skills if config.skill_memory else None,
         )
         if annotated:
             self.vq = None
@@ -305,18 +325,24 @@ class LISAPolicy(PreTrainedPolicy):
         if self.training and cfg.subtask_instruction_prob > 0 and cfg.skill_source == "annotations":
             hl_tasks, hl_valid_w = self._subtask_view(batch, window.tasks, valid_w, decision)
         text, text_mask = self._instruction(hl_tasks, device)
+        skills_w = self.annotated_skills(batch, w).to(device) if cfg.skill_source == "annotations" else None
+        previous = None
+        if cfg.skill_memory:  # the annotated skill of the decision frame H before, as rollout's last choice
+            before = decision - cfg.horizon
+            prev = skills_w[rows, before]
+            known = hl_valid_w[rows, before] & (prev != UNKNOWN_SKILL)
+            previous = torch.where(known, prev, torch.full_like(prev, cfg.num_skills))
 
         def predict(end: torch.Tensor) -> torch.Tensor:
             if cfg.skill_context == "rollout":
                 ctx_states, ctx_valid = self._context(states_w, hl_valid_w, end)
-                return self.skill_predictor(text, text_mask, ctx_states, ctx_valid)[:, -1]
+                return self.skill_predictor(text, text_mask, ctx_states, ctx_valid, previous)[:, -1]
             j = (end - (w - t)).clamp(min=0)
             hl_valid = hl_valid_w[:, -t:] & (positions <= j[:, None])
             return self.skill_predictor(text, text_mask, states, hl_valid)[rows, j]
 
         info: dict[str, float] = {}
         if cfg.skill_source == "annotations":
-            skills_w = self.annotated_skills(batch, w).to(device)
             hl_out = predict(decision)
             target = skills_w[rows, decision]
             hl_loss = F.cross_entropy(hl_out, target, ignore_index=UNKNOWN_SKILL, reduction="none")
@@ -393,17 +419,30 @@ class LISAPolicy(PreTrainedPolicy):
         return torch.cat([skill_prefix, self.instruction_proj(pooled)[:, None]], dim=1)
 
     # ---------------------------------------------------------------- rollout
-    def skill_logits(self, tasks: list[str], states: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def skill_logits(
+        self,
+        tasks: list[str],
+        states: torch.Tensor,
+        valid: torch.Tensor,
+        previous: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """The skill predictor's output at the last window position, [B, num_skills] logits with
         annotations ([B, code_dim] before quantisation with vq); differentiable, for fine-tuning the
-        high level alone (``kisa_lerobot.study.high_level_dagger``)."""
+        high level alone (``kisa_lerobot.study.high_level_dagger``). ``previous`` [B]: with
+        ``skill_memory``, each row's previous choice (``num_skills`` = none)."""
         text, text_mask = self._instruction(tasks, states.device)
-        return self.skill_predictor(text, text_mask, states, valid)[:, -1]
+        return self.skill_predictor(text, text_mask, states, valid, previous)[:, -1]
 
     @torch.no_grad()
-    def choose_skills(self, tasks: list[str], states: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def choose_skills(
+        self,
+        tasks: list[str],
+        states: torch.Tensor,
+        valid: torch.Tensor,
+        previous: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """High level at the last window position: skill indices [B] (annotations) or codes [B, code_dim]."""
-        out = self.skill_logits(tasks, states, valid)
+        out = self.skill_logits(tasks, states, valid, previous)
         if self.vq is None:
             return out.argmax(-1)
         quantized, _, _ = self.vq(out[:, None])
@@ -422,7 +461,11 @@ class LISAPolicy(PreTrainedPolicy):
         if fresh:
             due = torch.ones(b, dtype=torch.bool, device=state.device)
         if due.any():
-            chosen = self.choose_skills(tasks, h.states, h.valid)
+            if self.config.skill_memory:
+                previous = self._previous_skills(b, restarted if not fresh else None, state.device)
+                chosen = self.choose_skills(tasks, h.states, h.valid, previous)
+            else:
+                chosen = self.choose_skills(tasks, h.states, h.valid)
             if fresh:
                 self._current = chosen
             else:
@@ -445,6 +488,14 @@ class LISAPolicy(PreTrainedPolicy):
             prefix = code_vec[:, None]
         pred = h.predict(self.policy, self._low_level_prefix(prefix, tasks), state_condition=cond)
         return self.action_head.decode(pred)
+
+    def _previous_skills(self, b: int, restarted: torch.Tensor | None, device) -> torch.Tensor:
+        """Each row's current skill as the skill memory of its next decision [B]; none (``num_skills``) for
+        rows that restarted, and for all with ``restarted=None`` (no choice yet)."""
+        none = torch.full((b,), self.config.num_skills, dtype=torch.long, device=device)
+        if restarted is None or self._current is None:
+            return none
+        return torch.where(restarted, none, self._current.long())
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **kwargs) -> torch.Tensor:
@@ -500,6 +551,11 @@ class LISAPolicy(PreTrainedPolicy):
                 "A LISA trained with --policy.skill_source=vq chooses codes, which name no subtask; "
                 "next_subtask queries need a policy trained on annotations."
             )
+        if self.config.skill_memory:  # row 0's skill so far, as its next decision would read it
+            previous = (
+                self._previous_skills(1, None, state.device) if self._current is None else self._current[:1]
+            )
+            return self._describe(self.choose_skills(tasks, states, valid, previous)[0])
         return self._describe(self.choose_skills(tasks, states, valid)[0])
 
     def _describe(self, skill: torch.Tensor) -> str:
