@@ -26,8 +26,8 @@ from dataclasses import dataclass, field  # noqa: E402
 from kisa_lerobot.cli import ConfigError, command  # noqa: E402
 from kisa_lerobot.study.ab import Arm  # noqa: E402
 from kisa_lerobot.study.config import StudyConfig  # noqa: E402
+from kisa_lerobot.study.policy_training import ANNOTATED_METHODS  # noqa: E402
 
-ANNOTATED_LISA = ("lisa_weak", "lisa_kisa", "lisa_gt", "lisa_weak_lib", "lisa_kisa_lib")
 ARMS: dict[str, Arm] = {
     "default": Arm(),
     # ACT's chunks and temporal ensembling (its default coefficient)
@@ -43,12 +43,12 @@ ARMS: dict[str, Arm] = {
     # the skill predictor also reads its previous decision's skill (LISA on annotations)
     "skill_memory": Arm(
         ("--policy.skill_memory=true",),
-        only=ANNOTATED_LISA,
+        only=ANNOTATED_METHODS,
     ),
     "skill_memory_steps_x2": Arm(
         ("--policy.skill_memory=true",),
         steps=2.0,
-        only=ANNOTATED_LISA,
+        only=ANNOTATED_METHODS,
     ),
     # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),

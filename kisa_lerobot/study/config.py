@@ -65,6 +65,7 @@ BASE: dict[str, Any] = dict(
     policy_action_history=False,
     lisa_instruction_view="clauses",
     lisa_subtask_instruction_prob=None,  # the policy's default
+    lisa_skill_memory=None,  # the policy's default
     train_jobs=2,
     train_num_workers=1,
     eval_chains=12,
@@ -140,6 +141,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_action_history=True,
         lisa_instruction_view="tokens",
         lisa_subtask_instruction_prob=0.0,
+        lisa_skill_memory=False,
         methods=ALL_METHODS,
         train_jobs=1,
         train_num_workers=4,
@@ -254,6 +256,9 @@ class StudyConfig:
     """--policy.subtask_instruction_prob of the LISA variants trained on annotations: the share of skill-
     predictor samples that read only their subtask's clause (None: the policy's default; the full
     preset, as the paper, 0: the chain instruction only)."""
+    lisa_skill_memory: bool | None = None
+    """--policy.skill_memory of the LISA variants trained on annotations: their skill predictor also reads
+    the skill its previous decision chose (the full preset, as the paper: off)."""
     policy_window_loading: str | None = None
     """--policy.window_loading of every run: 'memory' (every preset: the history windows gathered from
     the policy data's columns held in memory; lerobot-train's own sampler shuffles uniformly over every

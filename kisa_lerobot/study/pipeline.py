@@ -222,6 +222,7 @@ def stage_policies(
                 lr_schedule=r.policy_lr_schedule,
                 d_model=r.policy_d_model,
                 subtask_instruction_prob=r.lisa_subtask_instruction_prob,
+                skill_memory=r.lisa_skill_memory,
                 extra_args=list(extra_args),
             )
             conf = {"command": run.command()[1:]}

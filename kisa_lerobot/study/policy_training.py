@@ -32,6 +32,10 @@ METHODS: dict[str, tuple[str, tuple[str, ...], str]] = {
     "lisa_weak_lib": ("lisa", ("--policy.skill_source=annotations",), "weak_lib"),
     "lisa_kisa_lib": ("lisa", ("--policy.skill_source=annotations",), "kisa_lib"),
 }
+ANNOTATED_METHODS = tuple(
+    m for m, (_, flags, _) in METHODS.items() if "--policy.skill_source=annotations" in flags
+)
+"""The LISA variants trained on a dataset's skill annotations (their high level imitates the labels)."""
 METHOD_LABELS = {
     "lcbc": "LCBC",
     "lisa": "LISA",
@@ -80,6 +84,9 @@ class PolicyRun:
     """Transformer width of LCBC and both LISA levels (None: the policy's default)."""
     subtask_instruction_prob: float | None = None
     """LISA's share of skill-predictor samples read in the subtask-mode view (None: the policy's default)."""
+    skill_memory: bool | None = None
+    """LISA on annotations: the skill predictor also reads its previous decision's skill (None: the
+    policy's default); not passed to LCBC or skill discovery, which have no annotated skills."""
     extra_args: list[str] = field(default_factory=list)
 
     @property
@@ -111,6 +118,8 @@ class PolicyRun:
             tuned.append(f"--policy.d_model={self.d_model}")
         if policy_type == "lisa" and self.subtask_instruction_prob is not None:
             tuned.append(f"--policy.subtask_instruction_prob={self.subtask_instruction_prob}")
+        if self.method in ANNOTATED_METHODS and self.skill_memory is not None:
+            tuned.append(f"--policy.skill_memory={str(self.skill_memory).lower()}")
         if self.num_workers > 0 and self.device == "cpu":
             # LeRobot's default "spawn" re-imports torch + LeRobot in every loader worker (tens of
             # seconds here); the CPU-only parent holds no CUDA state, so fork is safe and instant.

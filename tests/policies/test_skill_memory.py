@@ -142,3 +142,26 @@ def test_skill_memory_needs_annotations():
 
     with pytest.raises(ValueError, match="skill_source=annotations"):
         LISAConfig(skill_source="vq", skill_memory=True)
+
+
+def test_generate_text_reads_the_rows_skill_for_its_own_goal_and_none_for_a_new_one():
+    policy = memory_policy(True, horizon=2)
+    policy.config.skill_texts = list(INSTRUCTIONS)
+    policy.eval()
+    seen = []
+    choose = policy.choose_skills
+
+    def recording(tasks, states, valid, previous):
+        seen.append(int(previous[0]))
+        return choose(tasks, states, valid, previous)
+
+    policy.choose_skills = recording
+    task = "open the drawer, then turn on the led"
+    obs = {"observation.state": torch.zeros(1, 8), "observation.environment_state": torch.zeros(1, 24)}
+    for _ in range(3):
+        policy.select_action({**obs, "task": [task]})
+    current = int(policy.current_skills[0])
+    for goal in (task, "lift the blue block"):
+        policy.generate_text({**obs, "task": [task], "query_kind": "next_subtask", "query_text": goal})
+    none = len(INSTRUCTIONS)
+    assert seen[-2:] == [current, none]

@@ -109,11 +109,13 @@ def test_window_loading_and_learning_rate_flags(tmp_path):
         instruction_view="clauses",
         d_model=64,
         subtask_instruction_prob=0.0,
+        skill_memory=True,
     )
     for flag in (
         "--policy.action_history=false",
         "--policy.d_model=64",
         "--policy.subtask_instruction_prob=0.0",
+        "--policy.skill_memory=true",
         "--policy.instruction_view=clauses",
         "--policy.optimizer_lr=0.001",
         "--policy.skill_predictor_lr=0.0002",
@@ -137,6 +139,9 @@ def test_window_loading_and_learning_rate_flags(tmp_path):
         for f in lcbc
     )
     assert not any("multiprocessing_context" in f for f in cmd("lcbc", num_workers=1, device="cuda"))
+    # skill discovery and LCBC have no annotated skills to remember
+    for method in ("lcbc", "lisa"):
+        assert not any(f.startswith("--policy.skill_memory") for f in cmd(method, skill_memory=True))
 
 
 def test_presets_override_one_base_and_flags_override_presets():

@@ -495,7 +495,7 @@ class LISAPolicy(PreTrainedPolicy):
         none = torch.full((b,), self.config.num_skills, dtype=torch.long, device=device)
         if restarted is None or self._current is None:
             return none
-        return torch.where(restarted, none, self._current.long())
+        return torch.where(restarted, none, self._current[:b].long())
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict, **kwargs) -> torch.Tensor:
@@ -552,9 +552,9 @@ class LISAPolicy(PreTrainedPolicy):
                 "next_subtask queries need a policy trained on annotations."
             )
         if self.config.skill_memory:  # row 0's skill so far, as its next decision would read it
-            previous = (
-                self._previous_skills(1, None, state.device) if self._current is None else self._current[:1]
-            )
+            same_task = self.history.tasks is not None and self.history.tasks[0] == tasks[0]
+            restarted = torch.tensor([not same_task], device=state.device)  # a new goal restarts the row
+            previous = self._previous_skills(1, restarted, state.device)
             return self._describe(self.choose_skills(tasks, states, valid, previous)[0])
         return self._describe(self.choose_skills(tasks, states, valid)[0])
 
