@@ -65,7 +65,9 @@ BASE: dict[str, Any] = dict(
     policy_action_history=False,
     lisa_instruction_view="clauses",
     lisa_subtask_instruction_prob=None,  # the policy's default
-    lisa_skill_memory=None,  # the policy's default
+    # the skill predictor of the LISA variants on annotations also reads its previous decision's skill:
+    # what keeps it on the due clause of a chain instruction (docs/results.md, issue 31)
+    lisa_skill_memory=True,
     train_jobs=2,
     train_num_workers=1,
     eval_chains=12,

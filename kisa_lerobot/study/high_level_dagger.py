@@ -26,7 +26,6 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
-from kisa_lerobot.cli import ConfigError
 from kisa_lerobot.sim.playtable.tasks import TASKS
 from kisa_lerobot.study.diagnostics import _ChainTap, demo_decisions, tapped_rollout
 from kisa_lerobot.study.stages import Stage, run_stage
@@ -40,6 +39,7 @@ class Decisions:
     states: torch.Tensor  # [N, T, S], normalised as the policy reads them
     valid: torch.Tensor  # [N, T] bool
     skills: torch.Tensor  # [N] int64, indices in the checkpoint's library
+    previous: torch.Tensor  # [N] int64: the skill the previous decision chose (-1 none), for skill_memory
 
     def __len__(self) -> int:
         return len(self.tasks)
@@ -54,12 +54,18 @@ class Decisions:
             torch.cat([p.states for p in parts]),
             torch.cat([p.valid for p in parts]),
             torch.cat([p.skills for p in parts]),
+            torch.cat([p.previous for p in parts]),
         )
 
     def save(self, directory: Path) -> None:
         directory.mkdir(parents=True, exist_ok=True)
         save_file(
-            {"states": self.states.contiguous(), "valid": self.valid.contiguous(), "skills": self.skills},
+            {
+                "states": self.states.contiguous(),
+                "valid": self.valid.contiguous(),
+                "skills": self.skills,
+                "previous": self.previous,
+            },
             str(directory / "decisions.safetensors"),
         )
         (directory / "decisions_tasks.json").write_text(json.dumps(self.tasks), encoding="utf-8")
@@ -68,7 +74,12 @@ class Decisions:
     def load(cls, directory: Path) -> Decisions:
         t = load_file(str(directory / "decisions.safetensors"))
         tasks = json.loads((directory / "decisions_tasks.json").read_text(encoding="utf-8"))
-        return cls(tasks, t["states"], t["valid"], t["skills"])
+        return cls(tasks, t["states"], t["valid"], t["skills"], t["previous"])
+
+    def memory(self, idx: torch.Tensor, num_skills: int) -> torch.Tensor:
+        """The previous skills of rows ``idx`` as a skill_memory predictor reads them (none = ``num_skills``)."""
+        prev = self.previous[idx]
+        return torch.where(prev < 0, num_skills, prev)
 
 
 class _DecisionRecorder:
@@ -79,12 +90,6 @@ class _DecisionRecorder:
     def __init__(self, adapter, env: _ChainTap):
         self.adapter, self.env = adapter, env
         policy = adapter.policy
-        if policy.config.skill_memory:
-            raise ConfigError(
-                "High-level DAgger records (instruction, states) decisions; a LISA trained with "
-                "--policy.skill_memory=true also reads its previous choice, which they do not keep: "
-                "run it on a checkpoint trained without skill memory."
-            )
         self.names = list(policy.config.skill_names)
         self._choose = policy.choose_skills
         policy.choose_skills = self._record
@@ -107,7 +112,13 @@ class _DecisionRecorder:
         ]
         return self.adapter.act(obs, instructions)
 
-    def _record(self, tasks: list[str], states: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    def _record(
+        self,
+        tasks: list[str],
+        states: torch.Tensor,
+        valid: torch.Tensor,
+        previous: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         policy = self.adapter.policy
         # a row decides when its step count since its restart is a multiple of H (as in _chunk)
         due = torch.remainder(policy.history.steps.cpu(), policy.config.horizon) == 0
@@ -120,9 +131,18 @@ class _DecisionRecorder:
                     states.cpu()[rows].clone(),
                     valid.cpu()[rows].clone(),
                     oracle[rows],
+                    _as_decision_previous(previous, len(tasks), policy.config.num_skills)[rows],
                 )
             )
-        return self._choose(tasks, states, valid)
+        return self._choose(tasks, states, valid, *(() if previous is None else (previous,)))
+
+
+def _as_decision_previous(previous: torch.Tensor | None, n: int, num_skills: int) -> torch.Tensor:
+    """A policy's skill memory [n] (none = ``num_skills``; None without skill_memory) as Decisions keep it."""
+    if previous is None:
+        return torch.full((n,), -1, dtype=torch.long)
+    previous = previous.cpu().long()
+    return torch.where(previous >= num_skills, -1, previous)
 
 
 def rollout_decisions(
@@ -148,9 +168,10 @@ def demo_training_decisions(
 ) -> Decisions:
     """The demos' own decisions in both instruction modes, in their own phrasings (what the skill
     predictor was trained on), so fine-tuning on rollouts does not forget them."""
+    n = policy.config.num_skills
     parts = [
-        Decisions(list(tasks), windows, valid, skills)
-        for _, _, tasks, windows, valid, skills, _ in demo_decisions(
+        Decisions(list(tasks), windows, valid, skills, _as_decision_previous(previous, len(tasks), n))
+        for _, _, tasks, windows, valid, skills, previous in demo_decisions(
             policy, preprocessor, dataset_root, episodes_file, max_episodes, phrasings=("train",)
         )
     ]
@@ -180,6 +201,7 @@ def fine_tune_skill_predictor(
         )
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
+    cfg = policy.config
     device = next(policy.parameters()).device
     states, valid, skills = data.states.clone(), data.valid.clone(), data.skills.clone()
     optim = torch.optim.Adam(policy.skill_predictor.parameters(), lr=lr or policy.config.skill_predictor_lr)
@@ -188,8 +210,9 @@ def fine_tune_skill_predictor(
     try:
         for _ in tqdm(range(steps), desc="high level", disable=not progress):
             idx = torch.randint(len(data), (min(batch_size, len(data)),), generator=gen)
+            memory = (data.memory(idx, cfg.num_skills).to(device),) if cfg.skill_memory else ()
             logits = policy.skill_logits(
-                [data.tasks[i] for i in idx.tolist()], states[idx].to(device), valid[idx].to(device)
+                [data.tasks[i] for i in idx.tolist()], states[idx].to(device), valid[idx].to(device), *memory
             )
             loss = F.cross_entropy(logits, skills[idx].to(device))
             optim.zero_grad(set_to_none=True)

@@ -57,6 +57,10 @@ def test_subtask_mode_decisions_are_labelled_with_the_skill_their_instruction_na
     assert got.states.shape[:2] == got.valid.shape == (len(got), policy.config.context_length)
     # a subtask's first decision reads one frame: the history restarts with each instruction
     assert int(got.valid[0].sum()) == 1
+    # the skill memory (the study's default) reads none there and the row's own last choice after it
+    assert policy.config.skill_memory
+    firsts = got.valid.sum(-1) == 1
+    assert (got.previous[firsts] == -1).all() and (got.previous[~firsts] >= 0).all()
     t, h = policy.config.context_length, policy.config.horizon
     assert all(n == t or (n - 1) % h == 0 for n in got.valid.sum(-1).tolist())  # one decision every H steps
 
@@ -77,6 +81,7 @@ def test_chain_mode_decisions_start_on_the_chains_first_skill(study_run):
     assert sorted(int(got.skills[i]) for i in firsts) == sorted(
         names.index(TASKS[tasks[0]].skill) for _, tasks in chains
     )
+    assert all(int(got.previous[i]) == -1 for i in firsts)
     assert set(got.tasks) == {current_instruction(tasks, 0, "chain", "train") for _, tasks in chains}
 
 
@@ -90,6 +95,7 @@ def test_fine_tuning_moves_the_skill_predictor_alone_towards_the_labels():
         torch.randn(n, t, s, generator=g),
         torch.ones(n, t, dtype=torch.bool),
         torch.tensor([2, 0] * (n // 2)),
+        torch.full((n,), -1),
     )
     before = {k: v.clone() for k, v in policy.state_dict().items()}
     losses = fine_tune_skill_predictor(policy, data, steps=60, batch_size=32, lr=3e-3, seed=0, progress=False)
@@ -102,8 +108,32 @@ def test_fine_tuning_moves_the_skill_predictor_alone_towards_the_labels():
     assert not policy.training
     with pytest.raises(ValueError, match="outside"):
         fine_tune_skill_predictor(
-            policy, Decisions(data.tasks[:1], data.states[:1], data.valid[:1], torch.tensor([4])), 1
+            policy,
+            Decisions(data.tasks[:1], data.states[:1], data.valid[:1], torch.tensor([4]), torch.tensor([-1])),
+            1,
         )
+
+
+def test_fine_tuning_a_skill_memory_predictor_reads_the_recorded_previous_skill():
+    """Same instruction and states, the label decided by the previous skill alone: only a predictor fed
+    each decision's recorded previous skill can fit it."""
+    policy = untrained_policy(
+        "lisa", skill_source="annotations", num_skills=4, dropout=0.0, skill_memory=True
+    )
+    t, s = policy.config.context_length, policy.state_dim
+    n = 64
+    previous = torch.tensor([-1, 0, 1] * 22)[:n]
+    data = Decisions(
+        ["open the drawer, then push the button"] * n,
+        torch.zeros(n, t, s),
+        torch.ones(n, t, dtype=torch.bool),
+        previous + 1,  # none -> 0, skill 0 -> 1, skill 1 -> 2
+        previous,
+    )
+    fine_tune_skill_predictor(policy, data, steps=80, batch_size=32, lr=3e-3, seed=0, progress=False)
+    memory = torch.tensor([4, 0, 1])  # as the policy reads them: none = num_skills
+    chosen = policy.choose_skills(data.tasks[:3], data.states[:3], data.valid[:3], memory)
+    assert chosen.tolist() == [0, 1, 2]
 
 
 def test_dagger_recipe_beside_a_finished_study(study_run):

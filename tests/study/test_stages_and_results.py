@@ -160,6 +160,7 @@ def test_presets_override_one_base_and_flags_override_presets():
     )
     full = resolve(StudyConfig(preset="full"))
     assert full.policy_dropout == 0.1 and full.lisa_subtask_instruction_prob == 0.0  # the paper's
+    assert ci.lisa_skill_memory and not full.lisa_skill_memory
     with pytest.raises(ValueError, match="--preset must be one of"):
         resolve(StudyConfig(preset="huge"))
     # list fields: empty = the preset's; the standard preset tables both annotation settings
