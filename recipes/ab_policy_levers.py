@@ -45,6 +45,11 @@ ARMS: dict[str, Arm] = {
         ("--policy.skill_memory=true",),
         only=ANNOTATED_METHODS,
     ),
+    # ... and reads "none" instead for 30 % of its training samples (it must also find the clause alone)
+    "skill_memory_dropout": Arm(
+        ("--policy.skill_memory=true", "--policy.skill_memory_dropout=0.3"),
+        only=ANNOTATED_METHODS,
+    ),
     "skill_memory_steps_x2": Arm(
         ("--policy.skill_memory=true",),
         steps=2.0,

@@ -98,6 +98,12 @@ def test_training_reads_the_previous_decision_frame_and_none_before_the_episode(
     policy.train()
     policy(batch)
     assert seen[0].tolist() == [2, 4, 4]  # the label there; none (4) where unlabelled or padding
+    policy.config.skill_memory_dropout = 1.0  # every training sample reads none ...
+    policy(batch)
+    assert seen[1].tolist() == [4, 4, 4]
+    policy.eval()  # ... but only in training
+    policy(batch)
+    assert seen[2].tolist() == [2, 4, 4]
 
 
 def test_rollout_feeds_each_rows_current_skill_and_none_after_a_restart(tmp_path):
@@ -142,6 +148,8 @@ def test_skill_memory_needs_annotations():
 
     with pytest.raises(ValueError, match="skill_source=annotations"):
         LISAConfig(skill_source="vq", skill_memory=True)
+    with pytest.raises(ValueError, match="skill_memory_dropout"):
+        LISAConfig(skill_source="annotations", skill_memory=True, skill_memory_dropout=1.5)
 
 
 def test_generate_text_reads_the_rows_skill_for_its_own_goal_and_none_for_a_new_one():

@@ -72,6 +72,10 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     states alone leave open on unseen compositions. Trained on the annotated skill of the previous
     decision frame (teacher forcing; the training window reaches ``horizon`` frames further back).
     skill_source=annotations with skill_context=rollout only."""
+    skill_memory_dropout: float = 0.0
+    """With skill_memory, the share of training samples whose previous skill reads "none" instead: the
+    predictor then also learns to find the due clause from the states, for when its own earlier choice
+    was wrong (a teacher-forced memory is always right)."""
     max_instruction_tokens: int = 64
     """MiniLM tokens of the instruction the skill predictor reads; a 5-task Playtable chain instruction
     is ~40 tokens, so 32 would cut off its last task(s)."""
@@ -143,6 +147,10 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
             raise ValueError(
                 "--policy.vq_bc_positions=all conditions each position on the code chosen at rollout's context "
                 "for it: use it with --policy.skill_context=rollout, or set --policy.vq_bc_positions=governed."
+            )
+        if not 0.0 <= self.skill_memory_dropout <= 1.0:
+            raise ValueError(
+                f"--policy.skill_memory_dropout must be in [0, 1], got {self.skill_memory_dropout}."
             )
         if self.skill_memory and (self.skill_source != "annotations" or self.skill_context != "rollout"):
             raise ValueError(

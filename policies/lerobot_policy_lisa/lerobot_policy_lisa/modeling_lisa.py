@@ -331,6 +331,8 @@ class LISAPolicy(PreTrainedPolicy):
             before = decision - cfg.horizon
             prev = skills_w[rows, before]
             known = hl_valid_w[rows, before] & (prev != UNKNOWN_SKILL)
+            if self.training and cfg.skill_memory_dropout > 0:
+                known = known & (torch.rand(b, device=device) >= cfg.skill_memory_dropout)
             previous = torch.where(known, prev, torch.full_like(prev, cfg.num_skills))
 
         def predict(end: torch.Tensor) -> torch.Tensor:
