@@ -43,7 +43,9 @@ def test_probe_counts_the_high_levels_first_choice(study_run, tmp_path):
         window[:, -1] = frame
         valid = torch.zeros(1, t, dtype=torch.bool)
         valid[:, -1] = True
-        chosen = int(policy.choose_skills(item["task"], window, valid)[0])
+        first = torch.tensor([policy.config.num_skills])  # a chain's first decision remembers none
+        memory = (first,) if policy.config.skill_memory else ()
+        chosen = int(policy.choose_skills(item["task"], window, valid, *memory)[0])
         hits += policy.config.skill_names[chosen] == get_task(tasks[0]).skill
     vec.close()
     assert out["accuracy"] == hits / 6
