@@ -17,7 +17,8 @@ is the earlier scheme: the sample's own window truncated at ``d``.
 - ``annotations``: the predictor is trained by cross-entropy to predict the annotated skill at ``d``;
   the low level is conditioned, per position, on the annotated skill (teacher forcing; unknown
   frames get a learned "unknown" embedding) and trained by BC on every position. No gradient
-  crosses between the two levels (decoupled, paper eq. 19).
+  crosses between the two levels (decoupled, paper eq. 19). With ``skill_memory`` the predictor also
+  reads the annotated skill at ``d - H`` (the decision before; at rollout the row's own last choice).
 """
 
 from __future__ import annotations
