@@ -220,8 +220,8 @@ def high_level_accuracy(
     for mode, phrasing, tasks, windows, valid, target, previous in demo_decisions(
         policy, pre, dataset_root, episodes_file, max_episodes
     ):
-        memory = (previous,) if policy.config.skill_memory else ()
-        chosen = policy.choose_skills(tasks, windows, valid, *memory)
+        memory = previous if policy.config.skill_memory else None
+        chosen = policy.choose_skills(tasks, windows, valid, memory)
         hits[f"{mode}/{phrasing}"] += (chosen.cpu() == target).tolist()
     return {k: float(np.mean(v)) for k, v in hits.items()}
 

@@ -134,7 +134,7 @@ class _DecisionRecorder:
                     _as_decision_previous(previous, len(tasks), policy.config.num_skills)[rows],
                 )
             )
-        return self._choose(tasks, states, valid, *(() if previous is None else (previous,)))
+        return self._choose(tasks, states, valid, previous)
 
 
 def _as_decision_previous(previous: torch.Tensor | None, n: int, num_skills: int) -> torch.Tensor:
@@ -210,9 +210,9 @@ def fine_tune_skill_predictor(
     try:
         for _ in tqdm(range(steps), desc="high level", disable=not progress):
             idx = torch.randint(len(data), (min(batch_size, len(data)),), generator=gen)
-            memory = (data.memory(idx, cfg.num_skills).to(device),) if cfg.skill_memory else ()
+            memory = data.memory(idx, cfg.num_skills).to(device) if cfg.skill_memory else None
             logits = policy.skill_logits(
-                [data.tasks[i] for i in idx.tolist()], states[idx].to(device), valid[idx].to(device), *memory
+                [data.tasks[i] for i in idx.tolist()], states[idx].to(device), valid[idx].to(device), memory
             )
             loss = F.cross_entropy(logits, skills[idx].to(device))
             optim.zero_grad(set_to_none=True)

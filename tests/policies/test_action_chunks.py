@@ -110,7 +110,7 @@ def test_lisa_drops_a_queued_chunk_when_its_skill_changes():
     kw = {"skill_source": "annotations", "num_skills": 3, "horizon": 2, "chunk_size": 4, "n_action_steps": 4}
     policy = untrained_policy("lisa", **kw)
     skills = iter([0, 1])  # one decision every 2 steps: skill 0 at step 0, skill 1 at step 2
-    policy.choose_skills = lambda tasks, states, valid: torch.full((len(tasks),), next(skills))
+    policy.choose_skills = lambda tasks, states, valid, previous=None: torch.full((len(tasks),), next(skills))
     seen = []
     original = policy.executor.step
     policy.executor.step = lambda chunk: seen.append(chunk.clone()) or original(chunk)

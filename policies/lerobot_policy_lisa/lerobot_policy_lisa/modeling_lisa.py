@@ -464,11 +464,8 @@ class LISAPolicy(PreTrainedPolicy):
         if fresh:
             due = torch.ones(b, dtype=torch.bool, device=state.device)
         if due.any():
-            if self.config.skill_memory:
-                previous = self._previous_skills(b, restarted if not fresh else None, state.device)
-                chosen = self.choose_skills(tasks, h.states, h.valid, previous)
-            else:
-                chosen = self.choose_skills(tasks, h.states, h.valid)
+            previous = self._previous_skills(b, None if fresh else restarted, state.device)
+            chosen = self.choose_skills(tasks, h.states, h.valid, previous)
             if fresh:
                 self._current = chosen
             else:
@@ -492,9 +489,12 @@ class LISAPolicy(PreTrainedPolicy):
         pred = h.predict(self.policy, self._low_level_prefix(prefix, tasks), state_condition=cond)
         return self.action_head.decode(pred)
 
-    def _previous_skills(self, b: int, restarted: torch.Tensor | None, device) -> torch.Tensor:
+    def _previous_skills(self, b: int, restarted: torch.Tensor | None, device) -> torch.Tensor | None:
         """Each row's current skill as the skill memory of its next decision [B]; none (``num_skills``) for
-        rows that restarted, and for all with ``restarted=None`` (no choice yet)."""
+        rows that restarted, and for all with ``restarted=None`` (no choice yet). None without
+        ``skill_memory`` (what ``choose_skills`` then takes)."""
+        if not self.config.skill_memory:
+            return None
         none = torch.full((b,), self.config.num_skills, dtype=torch.long, device=device)
         if restarted is None or self._current is None:
             return none
@@ -554,12 +554,10 @@ class LISAPolicy(PreTrainedPolicy):
                 "A LISA trained with --policy.skill_source=vq chooses codes, which name no subtask; "
                 "next_subtask queries need a policy trained on annotations."
             )
-        if self.config.skill_memory:  # row 0's skill so far, as its next decision would read it
-            same_task = self.history.tasks is not None and self.history.tasks[0] == tasks[0]
-            restarted = torch.tensor([not same_task], device=state.device)  # a new goal restarts the row
-            previous = self._previous_skills(1, restarted, state.device)
-            return self._describe(self.choose_skills(tasks, states, valid, previous)[0])
-        return self._describe(self.choose_skills(tasks, states, valid)[0])
+        # row 0's skill so far, as its next decision would read it; a new goal restarts the row
+        same_task = self.history.tasks is not None and self.history.tasks[0] == tasks[0]
+        previous = self._previous_skills(1, torch.tensor([not same_task], device=state.device), state.device)
+        return self._describe(self.choose_skills(tasks, states, valid, previous)[0])
 
     def _describe(self, skill: torch.Tensor) -> str:
         if self.vq is None:
