@@ -1,13 +1,13 @@
 """The paper's policy study (Table 4) on Playtable, end to end, in one command:
 
     bash .ci/uv run python recipes/train_lisa_kisa.py --preset quick   # the README's main job
-    bash .ci/uv run python recipes/train_lisa_kisa.py --preset standard  # both annotation settings, ~1 h
+    bash .ci/uv run python recipes/train_lisa_kisa.py --preset standard  # 3 seeds, the paper's setting, ~2 h
     bash .ci/uv run python recipes/train_lisa_kisa.py --preset full    # paper-like counts (GPU if present)
     bash .ci/uv run python recipes/train_lisa_kisa.py --preset quick --policy_steps=300 --eval_chains=50
 
 Playtable demos -> KISA -> the policy demos labelled by KISA, the oracle and a weak annotator ->
-LCBC, LISA, LISA+weak, LISA+KISA, LISA+GT (standard and full: also LISA+weak and LISA+KISA labelled
-from the whole library, the paper's setting) with ``lerobot-train`` -> CALVIN's protocol on the same
+LCBC, LISA, LISA+weak, LISA+KISA, LISA+GT (standard: LISA+weak and LISA+KISA labelled from the whole
+library, the paper's setting, instead; full: both settings) with ``lerobot-train`` -> CALVIN's protocol on the same
 chains -> ``<output_dir>/results/results.{md,csv,png}``. Stages are resumable and refuse to mix
 configs. The stages live in ``kisa_lerobot.study.pipeline``, the presets and every flag in
 ``kisa_lerobot.study.config`` (``--help`` lists them).

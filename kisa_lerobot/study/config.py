@@ -17,6 +17,9 @@ from kisa_lerobot.cli import ConfigError
 
 ALL_METHODS = ["lcbc", "lisa", "lisa_weak", "lisa_kisa", "lisa_gt", "lisa_weak_lib", "lisa_kisa_lib"]
 SMALL_METHODS = ALL_METHODS[:5]  # quick / ci: the annotators in one setting (align_to_task)
+# standard: the methods the paper's Table 4 compares (annotators from the whole skill library) and the
+# oracle; the aligned pair stays reachable with --methods
+PAPER_METHODS = ["lcbc", "lisa", "lisa_gt", "lisa_weak_lib", "lisa_kisa_lib"]
 INSTRUCTION_MODES = ("subtask", "chain")  # CALVIN's protocol first: the study's headline mode
 KISA_LOSSES = ("library_wide", "paper")  # kisa-train's default loss, or the paper's
 
@@ -99,16 +102,17 @@ PRESETS: dict[str, dict[str, Any]] = {
         eval_chains=2,
     ),
     "quick": {},
-    # the quick preset's settings at the counts that separate the methods on 2 cores, with both
-    # annotation settings in one table (aligned to the instruction, and the paper's library-wide one)
+    # the quick preset's settings at the counts that separate the methods on 2 cores; the training
+    # budget goes to the paper's comparison (library-wide annotators) and the oracle rather than to the
+    # aligned pair as well: more steps is what lifts every policy (docs/results.md, issue 31)
     "standard": dict(
-        methods=ALL_METHODS,
+        methods=PAPER_METHODS,
         labelled_episodes=300,  # what library-wide KISA gains most from (docs/results.md)
         labelled_val_episodes=40,
         policy_episodes=200,
         kisa_steps=1200,
         policy_seeds=3,
-        policy_steps=4000,
+        policy_steps=5000,
         eval_chains=100,
         eval_envs=8,
     ),
@@ -158,7 +162,7 @@ class StudyConfig:
     preset: str = "quick"
     """ci (the test), quick (the README's main job, one policy seed, about a quarter of an hour on 2
     cores), standard (counts that separate the methods, 3 seeds, about two hours on 2 cores;
-    both annotation settings) or full (paper-like counts)."""
+    the paper's library-wide annotators and the oracle) or full (paper-like counts)."""
     output_dir: str | None = None
     """Default: outputs/lisa_kisa_study/<preset>."""
     seed: int = 0

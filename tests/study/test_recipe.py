@@ -137,11 +137,11 @@ def test_changed_config_is_refused(study_run):
     assert "train_episodes" in proc.stderr  # the differing key is named
 
 
-def test_standard_preset_on_tiny_counts_tables_both_annotation_settings(tmp_path):
-    """The standard preset's own settings (seven methods, both instruction modes, the annotators aligned
-    to the instruction and from the whole library) with the ci preset's counts."""
+def test_standard_preset_on_tiny_counts_tables_the_papers_comparison(tmp_path):
+    """The standard preset's own settings (the paper's methods: annotators from the whole library, and
+    the oracle; both instruction modes) with the ci preset's counts."""
     from kisa_lerobot.pipeline.checkpoint import REFINER_FILE
-    from kisa_lerobot.study.config import ALL_METHODS, PRESETS
+    from kisa_lerobot.study.config import PAPER_METHODS, PRESETS
 
     counts = [f"--{k}={v}" for k, v in PRESETS["ci"].items()]
     root = tmp_path / "standard"
@@ -149,23 +149,25 @@ def test_standard_preset_on_tiny_counts_tables_both_annotation_settings(tmp_path
     md = (root / "results" / "results.md").read_text()
     assert "(subtask mode)" in md and "(chain mode)" in md
     for label in (
-        "LISA+KISA (aligned)",
         "LISA+KISA (library-wide, refined)",
         "LISA+weak (UVD+FT-, library-wide)",
+        "LISA+GT (oracle)",
     ):
         assert f"| {label} |" in md
+    assert "(aligned)" not in md
     rows = list(csv.DictReader((root / "results" / "results.csv").open()))
     assert [(r["instruction_mode"], r["method"]) for r in rows] == [
-        (mode, m) for mode in ("subtask", "chain") for m in ALL_METHODS
+        (mode, m) for mode in ("subtask", "chain") for m in PAPER_METHODS
     ]
     assert (root / "kisa" / "checkpoint" / REFINER_FILE).is_file()  # the library-wide labels are refined
     stages = {str(d.relative_to(root)) for d in _stage_dirs(root)}
-    assert {f"policy_data/{v}" for v in ("ground_truth", "kisa", "weak", "kisa_lib", "weak_lib")} <= stages
+    variants = {d.removeprefix("policy_data/") for d in stages if d.startswith("policy_data/")}
+    assert variants == {"ground_truth", "kisa_lib", "weak_lib"}  # no aligned labels nobody trains on
     conf = {
         v: json.loads((root / "policy_data" / v / "stage_config.json").read_text())["config"]["align_to_task"]
-        for v in ("kisa", "weak", "kisa_lib", "weak_lib")
+        for v in ("kisa_lib", "weak_lib")
     }
-    assert conf == {"kisa": True, "weak": True, "kisa_lib": False, "weak_lib": False}
+    assert conf == {"kisa_lib": False, "weak_lib": False}
     library = read_skill_library(root / "policy_data/ground_truth/data")
     demos = open_dataset(root=root / "demos/policy/data/train")
     for variant in ("kisa_lib", "weak_lib"):  # every segment labelled with a skill of the library

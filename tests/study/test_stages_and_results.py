@@ -163,14 +163,14 @@ def test_presets_override_one_base_and_flags_override_presets():
     assert ci.lisa_skill_memory and not full.lisa_skill_memory
     with pytest.raises(ValueError, match="--preset must be one of"):
         resolve(StudyConfig(preset="huge"))
-    # list fields: empty = the preset's; the standard preset tables both annotation settings
+    # list fields: empty = the preset's; the standard preset tables the paper's library-wide annotators
     standard = resolve(StudyConfig(preset="standard"))
-    assert standard.methods[-2:] == ["lisa_weak_lib", "lisa_kisa_lib"]
+    assert standard.methods[-2:] == ["lisa_weak_lib", "lisa_kisa_lib"] and "lisa_kisa" not in standard.methods
     assert standard.instruction_modes == ["subtask", "chain"] and standard.policy_seeds == 3
     assert resolve(StudyConfig(preset="standard", methods=["lcbc"])).methods == ["lcbc"]
     assert "lisa_kisa_lib" not in ci.methods and ci.instruction_modes == ["subtask", "chain"]
     with pytest.raises(ValueError, match="drop one of each pair"):  # both would label from the library
-        resolve(StudyConfig(preset="standard", align_to_task=False))
+        resolve(StudyConfig(preset="standard", methods=["lisa_kisa", "lisa_kisa_lib"], align_to_task=False))
     with pytest.raises(ValueError, match="--methods must be distinct values"):
         resolve(StudyConfig(preset="quick", methods=["lcbc", "lcbc"]))
 
