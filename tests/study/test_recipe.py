@@ -154,7 +154,7 @@ def test_standard_preset_on_tiny_counts_tables_the_papers_comparison(tmp_path):
         "LISA+GT (oracle)",
     ):
         assert f"| {label} |" in md
-    assert "(aligned)" not in md
+    assert "(aligned)" not in md and "--align_to_task" not in md  # no note on labels nobody trains on
     rows = list(csv.DictReader((root / "results" / "results.csv").open()))
     assert [(r["instruction_mode"], r["method"]) for r in rows] == [
         (mode, m) for mode in ("subtask", "chain") for m in PAPER_METHODS
