@@ -104,7 +104,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "quick": {},
     # the quick preset's settings at the counts that separate the methods on 2 cores; the training
     # budget goes to the paper's comparison (library-wide annotators) and the oracle rather than to the
-    # aligned pair as well: more steps is what lifts every policy (docs/results.md, issue 31)
+    # aligned pair as well: more steps is what lifts every policy (the 8000-step A/B in docs/results.md,
+    # issue 31), and 8000 fits the preset's budget with the five methods
     "standard": dict(
         methods=PAPER_METHODS,
         labelled_episodes=300,  # what library-wide KISA gains most from (docs/results.md)
@@ -112,7 +113,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_episodes=200,
         kisa_steps=1200,
         policy_seeds=3,
-        policy_steps=5000,
+        policy_steps=8000,
         eval_chains=100,
         eval_envs=8,
     ),
