@@ -56,6 +56,7 @@ def run_probe(cfg: ShiftConfig) -> dict:
     from kisa_lerobot.study.ab import Arm, ArmResults, arm_runs, write_arm_results
     from kisa_lerobot.study.config import resolve
     from kisa_lerobot.study.policy_data import _annotation_quality, stage_policy_data, write_variant
+    from kisa_lerobot.study.stages import Stage, run_stage
 
     if not cfg.shifts or any(s < 0 for s in cfg.shifts):
         raise ConfigError(f"--shifts must be a non-empty list of frame counts >= 0, got {cfg.shifts}.")
@@ -81,25 +82,31 @@ def run_probe(cfg: ShiftConfig) -> dict:
         f"{r.policy_steps} steps x batch {r.policy_batch_size}, {r.eval_chains} chains of 5, env seed "
         f"{r.eval_seed}; mean ± sample std over {r.policy_seeds} policy seed(s)."
     ]
+
+    def shifted_variant(shift: int, pred: dict) -> dict:
+        d = root / "probe_label_shift" / f"shift{shift}"
+        repo_id = f"local/playtable_policy_kisa_lib_shift{shift}"
+        conf = {"source": str(source.root), "boundary_shift": shift}
+        gt_root = data["ground_truth"]["root"]
+        return run_stage(
+            Stage(f"probe_label_shift/shift{shift}/data", d, conf),
+            lambda: {
+                "root": str(
+                    write_variant(
+                        gt_root, pred, library, d / "data", repo_id, "kisa", {"boundary_shift": shift}
+                    )
+                ),
+                "repo_id": repo_id,
+            },
+        )
+
     for shift in cfg.shifts:
         name = f"shift{shift}"
-        variant = dict(data["kisa_lib"])
+        variant, pred = data["kisa_lib"], labels
         if shift:
-            moved = {e: shift_boundaries(a, shift) for e, a in labels.items()}
-            out = root / "probe_label_shift" / name / "data"
-            repo_id = f"local/playtable_policy_kisa_lib_{name}"
-            if not (out / "meta" / "info.json").is_file():
-                write_variant(
-                    data["ground_truth"]["root"],
-                    moved,
-                    library,
-                    out,
-                    repo_id,
-                    "kisa",
-                    {"boundary_shift": shift},
-                )
-            variant = {"root": str(out), "repo_id": repo_id}
-        quality = _annotation_quality(read_annotations(open_dataset(None, root=variant["root"])), truth)
+            pred = {e: shift_boundaries(a, shift) for e, a in labels.items()}
+            variant = shifted_variant(shift, pred)
+        quality = _annotation_quality(pred, truth)
         notes.append(
             f"`{name}` labels against the oracle's: " + ", ".join(f"{k} {v:.3f}" for k, v in quality.items())
         )

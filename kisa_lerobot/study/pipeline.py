@@ -337,7 +337,8 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
             "Evaluation speaks held-out phrasings that no demo contains; no demo begins like an evaluation "
             "chain from its start state (docs/calvin_conformance.md).",
         ]
-        if r.align_to_task and {"lisa_weak", "lisa_kisa"} & set(r.methods):
+        aligned = variant_alignment(r.align_to_task)
+        if any(aligned.get(v, False) for v in needed_variants(r.methods)):
             notes.append(
                 "KISA and the weak annotator aligned to each demo's chain instruction (--align_to_task): "
                 "the instruction names the segments and their order, the annotator places the boundaries."
