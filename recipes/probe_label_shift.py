@@ -22,7 +22,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")  # everything is local; never wait 
 from dataclasses import dataclass, field  # noqa: E402
 
 from kisa_lerobot.cli import ConfigError, command  # noqa: E402
-from kisa_lerobot.data.annotation import EpisodeAnnotation, Segment  # noqa: E402
+from kisa_lerobot.pipeline.boundary_offset import shift_boundaries  # noqa: E402
 from kisa_lerobot.study.config import StudyConfig  # noqa: E402
 
 
@@ -30,21 +30,6 @@ from kisa_lerobot.study.config import StudyConfig  # noqa: E402
 class ShiftConfig(StudyConfig):
     shifts: list[int] = field(default_factory=lambda: [0, 2])
     """Frames every boundary of KISA's labels moves later (0: the study's own runs)."""
-
-
-def shift_boundaries(ann: EpisodeAnnotation, shift: int) -> EpisodeAnnotation:
-    """``ann`` with every segment end but the last ``shift`` frames later, each kept at least one frame
-    before the next; the keyframes are the new segment ends (the episode's last frame stays one)."""
-    n, segs = ann.length, ann.segments
-    ends = [s.end for s in segs[:-1]]
-    moved, lo = [], -1
-    for k, e in enumerate(ends):
-        hi = n - 2 - (len(ends) - 1 - k)  # room for the segments still to come
-        lo = min(max(e + shift, lo + 1), hi)
-        moved.append(lo)
-    starts = [0, *(e + 1 for e in moved)]
-    new = [Segment(a, b, s.skill) for a, b, s in zip(starts, [*moved, n - 1], segs, strict=True)]
-    return EpisodeAnnotation.from_segments(ann.episode_index, n, new, confidence=ann.confidence)
 
 
 def run_probe(cfg: ShiftConfig) -> dict:

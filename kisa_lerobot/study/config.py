@@ -53,6 +53,7 @@ BASE: dict[str, Any] = dict(
     kisa_state_keys="observation.state",
     kisa_loss="library_wide",
     align_to_task=True,
+    kisa_boundary_offset="0",
     weak_ft_steps=300,
     # one seed at ~7 epochs of the 100 demos rather than three at ~2: the training budget is what caps
     # the policies (docs/results.md, issue 31), and 15 minutes on 2 cores buy one seed's worth
@@ -237,6 +238,11 @@ class StudyConfig:
     preset). False: the paper's setting, skills chosen from the whole library by the confidence peaks.
     results.md also reports an instruction-only reference (the same alignment with no similarities,
     segment lengths from the labelled demos' durations alone)."""
+    kisa_boundary_offset: str | None = None
+    """Frames every boundary of KISA's labels on the policy demos moves (later if positive), or
+    "calibrated": the offset, within one sampling stride either way, whose labels agree best frame by
+    frame with the oracle's on the labelled validation demos (KISA's keyframes land on sampled frames
+    and tend to come early; kisa_lerobot/pipeline/boundary_offset.py)."""
     weak_ft_steps: int | None = None
     policy_seeds: int | None = None
     policy_steps: int | None = None
@@ -321,6 +327,16 @@ def resolve(cfg: StudyConfig) -> Resolved:
     task_set(values["task_set"])  # an unknown --task_set fails before any stage runs
     if values["kisa_loss"] not in KISA_LOSSES:
         raise ConfigError(f"--kisa_loss must be one of {list(KISA_LOSSES)}, got {values['kisa_loss']!r}.")
+    offset = values["kisa_boundary_offset"]
+    if offset != "calibrated" and not offset.lstrip("-").isdigit():
+        raise ConfigError(
+            f"--kisa_boundary_offset must be a whole number of frames or 'calibrated', got {offset!r}."
+        )
+    if offset == "calibrated" and values["labelled_val_episodes"] < 1:
+        raise ConfigError(
+            "--kisa_boundary_offset=calibrated is chosen on the labelled validation demos: set "
+            "--labelled_val_episodes to at least 1, or give the offset in frames."
+        )
     if values["device"] == "auto":
         import torch
 

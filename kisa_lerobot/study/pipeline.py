@@ -348,6 +348,13 @@ def stage_results(r: Resolved, root: Path, files: dict, data: dict) -> dict[str,
                 "library-wide rows: the paper's setting, skills chosen from the whole library by the "
                 "annotator alone (KISA through its offline refiner, the weak annotator from UVD keyframes)."
             )
+        for k, v in data.items():
+            offset = v.get("boundary_offset", {})
+            if offset.get("offset") or "agreement" in offset:
+                how = "calibrated on the labelled validation demos" if "agreement" in offset else "as given"
+                notes.append(
+                    f"`{k}` boundaries moved {offset['offset']:+d} frames ({how}, --kisa_boundary_offset)."
+                )
         for k, q in quality.items():
             notes.append(
                 f"annotation quality of `{k}` on the policy demos: F1@100 {q.get('f1_100', float('nan')):.3f}, "

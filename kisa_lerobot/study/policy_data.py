@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from kisa_lerobot.data.annotation import EpisodeAnnotation
+from kisa_lerobot.pipeline.boundary_offset import shift_boundaries
 from kisa_lerobot.study.stages import Stage, run_stage
 
 if TYPE_CHECKING:
@@ -152,6 +153,22 @@ def stage_policy_data(
     out = {"ground_truth": gt}
     cache = root / "embedding_cache"
 
+    def boundary_offset(annotator, variant: str, align: bool) -> dict:
+        """``--kisa_boundary_offset`` in frames; when "calibrated", chosen on the labelled validation
+        demos, annotated as the policy demos are (same checkpoint, same alignment)."""
+        from kisa_lerobot.data import open_dataset, read_annotations
+        from kisa_lerobot.pipeline.boundary_offset import calibrate_boundary_offset, sampling_stride
+
+        if r.kisa_boundary_offset != "calibrated":
+            return {"offset": int(r.kisa_boundary_offset)}
+        val = open_dataset(None, root=demos["labelled_test"])
+        found = annotator.annotate_episodes(val, cache_dir=cache, progress=False, align_to_task=align)
+        pred = {e: a.to_episode_annotation(e) for e, a in found}
+        stride = sampling_stride([a.length for a in pred.values()], r.kisa_num_frames)
+        calibration = calibrate_boundary_offset(pred, read_annotations(val), stride)
+        print(f"{variant}: boundary offset {calibration.offset:+d} frames (calibrated)")
+        return {**calibration.to_dict(), "calibrated_on": str(demos["labelled_test"])}
+
     def annotate_kisa(variant: str, align: bool) -> dict:
         from kisa_lerobot.data import open_dataset, read_annotations
         from kisa_lerobot.pipeline.annotator import KisaAnnotator
@@ -162,10 +179,19 @@ def stage_policy_data(
             annotator.annotate_episodes(ds, cache_dir=cache, progress=r.progress, align_to_task=align)
         )
         pred = {e: a.to_episode_annotation(e) for e, a in results.items()}
+        offset = boundary_offset(annotator, variant, align)
+        pred = {e: shift_boundaries(a, offset["offset"]) for e, a in pred.items()}
         repo_id = f"local/playtable_policy_{variant}"
-        path = write_variant(gt["root"], pred, annotator.library, base / variant / "data", repo_id, "kisa")
+        path = write_variant(
+            gt["root"], pred, annotator.library, base / variant / "data", repo_id, "kisa", offset
+        )
         truth = read_annotations(ds)
-        out = {"root": str(path), "repo_id": repo_id, "quality": _annotation_quality(pred, truth)}
+        out = {
+            "root": str(path),
+            "repo_id": repo_id,
+            "quality": _annotation_quality(pred, truth),
+            "boundary_offset": offset,
+        }
         if align:
             out["quality_instruction_only"] = _annotation_quality(
                 _instruction_only(ds, results, annotator), truth
@@ -233,6 +259,8 @@ def stage_policy_data(
             continue
         if variant.startswith("kisa"):
             conf = {"source": str(video_root), "checkpoint": str(kisa_ckpt), "align_to_task": align}
+            if r.kisa_boundary_offset != "0":  # absent at the default: earlier outputs stay valid
+                conf["boundary_offset"] = r.kisa_boundary_offset
             work = annotate_kisa
         else:
             conf, work = {**weak_conf, "align_to_task": align}, annotate_weak

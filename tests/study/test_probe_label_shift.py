@@ -1,47 +1,23 @@
-"""recipes/probe_label_shift.py: KISA's boundaries moved later, and LISA+KISA trained on them."""
+"""recipes/probe_label_shift.py: KISA's boundaries moved later, and LISA+KISA trained on them; the
+study's own calibrated boundary offset (--kisa_boundary_offset=calibrated) under it."""
 
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import subprocess
 import sys
 
-import numpy as np
 import pandas as pd
-import pytest
 from study_helpers import REPO
 from test_ab_policy_levers import _run
 
-from kisa_lerobot.data.annotation import EpisodeAnnotation
 
+def stage_lengths(root):
+    from kisa_lerobot.data import open_dataset
 
-@pytest.fixture(scope="module")
-def probe():
-    spec = importlib.util.spec_from_file_location(
-        "probe_label_shift", REPO / "recipes" / "probe_label_shift.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_boundaries_move_later_and_never_collide_or_pass_the_last_frame(probe):
-    ann = EpisodeAnnotation.from_keyframes(0, 20, [4, 9, 10, 19], [3, 1, 2, 5])
-    moved = probe.shift_boundaries(ann, 2)
-    assert [(s.start, s.end, s.skill) for s in moved.segments] == [
-        (0, 6, 3),
-        (7, 11, 1),
-        (12, 12, 2),
-        (13, 19, 5),
-    ]
-    assert moved.keyframes.tolist() == [6, 11, 12, 19]
-    assert np.array_equal(moved.skill_index[5:8], [3, 3, 1])  # the frames the shift hands back to skill 3
-    crowded = probe.shift_boundaries(EpisodeAnnotation.from_keyframes(0, 6, [2, 3, 4, 5], [0, 1, 2, 3]), 3)
-    assert [s.end for s in crowded.segments] == [2, 3, 4, 5]  # no room: each keeps one frame
-    assert probe.shift_boundaries(ann, 0) == ann
+    ds = open_dataset(None, root=root / "demos" / "labelled" / "data" / "test")
+    return [int(n) for n in ds.meta.episodes["length"]]
 
 
 def test_probe_trains_lisa_kisa_on_the_shifted_labels_beside_the_studys_own(tmp_path):
@@ -53,7 +29,15 @@ def test_probe_trains_lisa_kisa_on_the_shifted_labels_beside_the_studys_own(tmp_
         "--progress=false",
         "--methods=[lisa_kisa_lib]",
         "--shifts=[0,2]",
+        "--kisa_boundary_offset=calibrated",
     )
+    stage = json.loads((root / "policy_data" / "kisa_lib" / "stage_config.json").read_text())
+    assert stage["config"]["boundary_offset"] == "calibrated"
+    calibration = stage["result"]["boundary_offset"]
+    stride = -(-(max(stage_lengths(root)) - 1) // (30 - 1))  # the ci preset's 30 sampled frames
+    assert set(calibration["agreement"]) == {str(k) for k in range(-stride, stride + 1)}
+    best = max(calibration["agreement"].values())
+    assert calibration["agreement"][str(calibration["offset"])] == best
     out = root / "probe_label_shift"
     trained = {
         "shift0": root / "policies",  # the study's own run

@@ -145,8 +145,9 @@ def test_standard_preset_on_tiny_counts_tables_the_papers_comparison(tmp_path):
 
     counts = [f"--{k}={v}" for k, v in PRESETS["ci"].items()]
     root = tmp_path / "standard"
-    run_recipe(root, *counts, preset="standard")
+    run_recipe(root, *counts, "--kisa_boundary_offset=calibrated", preset="standard")
     md = (root / "results" / "results.md").read_text()
+    assert "`kisa_lib` boundaries moved" in md and "calibrated on the labelled validation demos" in md
     assert "(subtask mode)" in md and "(chain mode)" in md
     for label in (
         "LISA+KISA (library-wide, refined)",

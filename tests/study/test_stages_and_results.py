@@ -173,6 +173,11 @@ def test_presets_override_one_base_and_flags_override_presets():
         resolve(StudyConfig(preset="standard", methods=["lisa_kisa", "lisa_kisa_lib"], align_to_task=False))
     with pytest.raises(ValueError, match="--methods must be distinct values"):
         resolve(StudyConfig(preset="quick", methods=["lcbc", "lcbc"]))
+    assert resolve(StudyConfig(preset="ci", kisa_boundary_offset="-2")).kisa_boundary_offset == "-2"
+    with pytest.raises(ValueError, match="a whole number of frames or 'calibrated'"):
+        resolve(StudyConfig(preset="ci", kisa_boundary_offset="late"))
+    with pytest.raises(ValueError, match="--labelled_val_episodes to at least 1"):
+        resolve(StudyConfig(preset="ci", kisa_boundary_offset="calibrated", labelled_val_episodes=0))
 
 
 def test_kisa_camera_key_and_motion_reach_the_demos_and_kisa(tmp_path):
