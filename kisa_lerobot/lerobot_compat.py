@@ -13,6 +13,7 @@ matters is named here once and the rest of the code reads the name, never the ve
 - 0.7's `LocalVectorEnv` copies an env's `task_description` out of a worker process only at reset,
   so an instruction that changes inside an episode (CALVIN's subtask mode) needs envs in the main
   process there: `require_live_instruction` refuses the worker case with the fix.
+- EMA: 0.7's lerobot-train keeps an EMA of the policy weights (`--ema.type`, `ema_choices`).
 """
 
 from __future__ import annotations
@@ -35,6 +36,17 @@ LEROBOT_07 = LEROBOT_VERSION >= Version("0.7")
 
 # lerobot-train flags that keep a run on this machine: no experiment tracker.
 TRACKING_OFF = ("--trackio.enable=false",) if LEROBOT_07 else ("--wandb.enable=false",)
+
+
+def ema_choices() -> tuple[str, ...]:
+    """lerobot-train's ``--ema.type`` choices: an EMA of the policy weights, saved beside the
+    checkpoint as ``pretrained_model_ema/`` (0.7); none in 0.6. Imported on demand (torch)."""
+    if not LEROBOT_07:
+        return ()
+    from lerobot.optim.ema import EMAConfig
+
+    return tuple(EMAConfig.get_known_choices())
+
 
 # True: make_env builds envs from EnvConfig.sim_settings() (0.7); False: from EnvConfig.create_envs (0.6).
 ENVS_FROM_SIM_SETTINGS = LEROBOT_07

@@ -55,6 +55,8 @@ ARMS: dict[str, Arm] = {
         steps=2.0,
         only=ANNOTATED_METHODS,
     ),
+    # LeRobot's EMA of the weights (Diffusion Policy's warmup schedule), the averaged weights evaluated
+    "ema_warmup": Arm(("--ema.type=warmup",)),
     # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),
     "steps_x5": Arm(steps=5.0),

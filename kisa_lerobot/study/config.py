@@ -65,6 +65,7 @@ BASE: dict[str, Any] = dict(
     skill_predictor_lr=1e-3,
     policy_window_loading="memory",
     policy_dropout=0.0,
+    policy_ema="none",
     policy_lr_schedule="cosine",
     policy_action_history=False,
     lisa_instruction_view="clauses",
@@ -279,6 +280,10 @@ class StudyConfig:
     policy_dropout: float | None = None
     """Transformer dropout of LCBC and LISA (the full preset: the paper's 0.1). The small presets use 0,
     which their short runs fit better."""
+    policy_ema: str | None = None
+    """An exponential moving average of the policy weights kept by lerobot-train (--ema.type, LeRobot
+    >= 0.7: "warmup", the Diffusion Policy schedule, "constant" or "power"), whose averaged weights are
+    the ones evaluated; "none": the last weights."""
     train_jobs: int | None = None
     train_num_workers: int | None = None
     eval_chains: int | None = None
@@ -337,6 +342,14 @@ def resolve(cfg: StudyConfig) -> Resolved:
             "--kisa_boundary_offset=calibrated is chosen on the labelled validation demos: set "
             "--labelled_val_episodes to at least 1, or give the offset in frames."
         )
+    if values["policy_ema"] != "none":
+        from kisa_lerobot.lerobot_compat import LEROBOT_VERSION, ema_choices
+
+        if values["policy_ema"] not in ema_choices():
+            raise ConfigError(
+                f"--policy_ema must be 'none' or one of LeRobot {LEROBOT_VERSION}'s --ema.type choices "
+                f"{list(ema_choices())}, got {values['policy_ema']!r}."
+            )
     if values["device"] == "auto":
         import torch
 

@@ -87,11 +87,21 @@ class PolicyRun:
     skill_memory: bool | None = None
     """LISA on annotations: the skill predictor also reads its previous decision's skill (None: the
     policy's default); not passed to LCBC or skill discovery, which have no annotated skills."""
+    ema: str | None = None
+    """LeRobot's EMA of the policy weights, ``--ema.type`` (LeRobot >= 0.7; None: none). An EMA run is
+    evaluated with the averaged weights (``pretrained_model_ema/``, what LeRobot pushes)."""
     extra_args: list[str] = field(default_factory=list)
 
     @property
+    def uses_ema(self) -> bool:
+        """Whether lerobot-train keeps an EMA: ``ema`` or an ``--ema.type`` among ``extra_args`` (an
+        A/B arm's flags)."""
+        return self.ema is not None or any(a.startswith("--ema.type=") for a in self.extra_args)
+
+    @property
     def pretrained_dir(self) -> Path:
-        return self.output_dir / "checkpoints" / "last" / "pretrained_model"
+        last = self.output_dir / "checkpoints" / "last"
+        return last / ("pretrained_model_ema" if self.uses_ema else "pretrained_model")
 
     @property
     def log_path(self) -> Path:
@@ -120,6 +130,8 @@ class PolicyRun:
             tuned.append(f"--policy.subtask_instruction_prob={self.subtask_instruction_prob}")
         if self.method in ANNOTATED_METHODS and self.skill_memory is not None:
             tuned.append(f"--policy.skill_memory={str(self.skill_memory).lower()}")
+        if self.ema is not None:
+            tuned.append(f"--ema.type={self.ema}")
         if self.num_workers > 0 and self.device == "cpu":
             # LeRobot's default "spawn" re-imports torch + LeRobot in every loader worker (tens of
             # seconds here); the CPU-only parent holds no CUDA state, so fork is safe and instant.

@@ -39,7 +39,7 @@ def test_levers_reuse_the_study_and_train_each_arm_with_its_flags_and_budget(stu
         "--preset=ci",
         f"--output_dir={root}",
         "--progress=false",
-        "--arms=[default,chunk10_ensemble]",
+        "--arms=[default,chunk10_ensemble,ema_warmup]",
         "--ab_methods=[lisa_gt]",
     )
     for stage in ("demos/policy", "eval_chains", "policy_data/ground_truth", "policies/lisa_gt"):
@@ -48,15 +48,25 @@ def test_levers_reuse_the_study_and_train_each_arm_with_its_flags_and_budget(stu
     chunked = out / "chunk10_ensemble" / "policies" / "lisa_gt" / "seed0" / "train" / "checkpoints" / "last"
     policy = json.loads((chunked / "pretrained_model" / "train_config.json").read_text())["policy"]
     assert (policy["chunk_size"], policy["temporal_ensemble_coeff"]) == (10, 0.01)
+    # LeRobot's EMA arm is evaluated with the averaged weights it saves beside the last ones
+    ema_last = out / "ema_warmup" / "policies" / "lisa_gt" / "seed0" / "train" / "checkpoints" / "last"
+    assert (ema_last / "pretrained_model_ema" / "model.safetensors").is_file()
+    ema_eval = json.loads(
+        (out / "ema_warmup" / "eval" / "subtask" / "lisa_gt" / "seed0" / "stage_config.json").read_text()
+    )
+    assert ema_eval["config"]["checkpoint"] == str(ema_last / "pretrained_model_ema")
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [(r["instruction_mode"], r["method"]) for r in rows] == [
-        (mode, f"lisa_gt:{a}") for mode in ("subtask", "chain") for a in ("default", "chunk10_ensemble")
+        (mode, f"lisa_gt:{a}")
+        for mode in ("subtask", "chain")
+        for a in ("default", "chunk10_ensemble", "ema_warmup")
     ]
     assert "training" in (out / "results.md").read_text()  # each row's wall time is reported
     budget = json.loads((out / "budget.json").read_text())  # what a curve over steps reads
     assert {row: b["steps"] for row, b in budget.items()} == {
         "lisa_gt:default": 2,
         "lisa_gt:chunk10_ensemble": 2,
+        "lisa_gt:ema_warmup": 2,
     }
     assert all(len(b["train_s"]) == 1 and b["train_s"][0] > 0 for b in budget.values())
 

@@ -91,6 +91,17 @@ def test_lerobot_train_command_has_the_required_flags(tmp_path):
         assert flag in cmd
     with pytest.raises(ValueError, match="Unknown method"):
         PolicyRun("bc", 0, tmp_path, "x", tmp_path, 1, 1).command()
+    assert not any(a.startswith("--ema") for a in cmd)
+    plain = PolicyRun("lcbc", 0, tmp_path / "d", "local/x", tmp_path / "o", 10, 4)
+    assert plain.pretrained_dir == tmp_path / "o" / "checkpoints" / "last" / "pretrained_model"
+    ema = PolicyRun("lcbc", 0, tmp_path / "d", "local/x", tmp_path / "o", 10, 4, ema="warmup")
+    assert "--ema.type=warmup" in ema.command() and ema.pretrained_dir.name == "pretrained_model_ema"
+    arm = PolicyRun(
+        "lcbc", 0, tmp_path / "d", "local/x", tmp_path / "o", 10, 4, extra_args=["--ema.type=power"]
+    )
+    assert (
+        arm.pretrained_dir.name == "pretrained_model_ema"
+    )  # an A/B arm's EMA flag is evaluated the same way
 
 
 def test_window_loading_and_learning_rate_flags(tmp_path):
@@ -174,6 +185,9 @@ def test_presets_override_one_base_and_flags_override_presets():
     with pytest.raises(ValueError, match="--methods must be distinct values"):
         resolve(StudyConfig(preset="quick", methods=["lcbc", "lcbc"]))
     assert resolve(StudyConfig(preset="ci", kisa_boundary_offset="-2")).kisa_boundary_offset == "-2"
+    assert resolve(StudyConfig(preset="ci", policy_ema="warmup")).policy_ema == "warmup"
+    with pytest.raises(ValueError, match="--policy_ema must be 'none' or one of"):
+        resolve(StudyConfig(preset="ci", policy_ema="polyak"))
     with pytest.raises(ValueError, match="a whole number of frames or 'calibrated'"):
         resolve(StudyConfig(preset="ci", kisa_boundary_offset="late"))
     with pytest.raises(ValueError, match="--labelled_val_episodes to at least 1"):
