@@ -55,6 +55,8 @@ ARMS: dict[str, Arm] = {
         steps=2.0,
         only=ANNOTATED_METHODS,
     ),
+    # the frames that finish a subtask (the last 8 of each annotated segment) weigh 4x in the bc loss
+    "completion_x4": Arm(("--policy.completion_weight=3",), only=ANNOTATED_METHODS),
     # LeRobot's EMA of the weights (Diffusion Policy's warmup schedule), the averaged weights evaluated
     "ema_warmup": Arm(("--ema.type=warmup",)),
     # the training budget itself: points of a learning curve over steps

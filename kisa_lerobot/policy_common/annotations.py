@@ -44,6 +44,9 @@ SKILL_SEGMENT = "skill_segment"
 one skill), what ``--policy.subtask_instruction_prob`` pairs with the instruction's clauses."""
 SKILL_SEGMENTS = "skill_segments"
 """Batch key: [B] the number of skill segments in the current frame's episode."""
+SKILL_FRAMES_LEFT = "skill_frames_left"
+"""Batch key: [B] frames from the current frame to the last of its run of one skill (0 on the
+keyframe, where the subtask is finished), what ``--policy.completion_weight`` reads."""
 
 
 class AnnotationColumnsMissingError(UserError, ValueError):
@@ -114,6 +117,18 @@ def segment_table(skills: torch.Tensor, episode_from: torch.Tensor) -> tuple[tor
     return segment, count[episode_from] + 1
 
 
+def frames_to_run_end(skills: torch.Tensor, episode_from: torch.Tensor) -> torch.Tensor:
+    """Per global frame: how many frames after it its run of equal skills (within its episode) goes on."""
+    n = int(skills.shape[0])
+    frame = torch.arange(n)
+    new_run = torch.ones(n, dtype=torch.bool)
+    new_run[1:] = (skills[1:] != skills[:-1]) | (episode_from[1:] == frame[1:])
+    run = torch.cumsum(new_run.long(), 0) - 1
+    last = torch.zeros(int(run[-1]) + 1 if n else 0, dtype=torch.long)
+    last.scatter_reduce_(0, run, frame, reduce="amax", include_self=False)
+    return last[run] - frame
+
+
 def table_fingerprint(skills: torch.Tensor, episode_from: torch.Tensor) -> str:
     h = hashlib.sha256()
     h.update(skills.numpy().astype("<i8").tobytes())
@@ -150,6 +165,7 @@ class SkillAnnotationLookupStep(ProcessorStep):
         self._episode_from = torch.zeros(self.num_frames, dtype=torch.long)
         self._fingerprint = table_fingerprint(self._skills, self._episode_from)
         self._segment, self._segments = segment_table(self._skills, self._episode_from)
+        self._frames_left = frames_to_run_end(self._skills, self._episode_from)
 
     @classmethod
     def from_dataset(cls, dataset_meta, offsets: list[int]) -> SkillAnnotationLookupStep:
@@ -174,7 +190,9 @@ class SkillAnnotationLookupStep(ProcessorStep):
             new_comp[SKILL_SEGMENT] = lookup_window(
                 self._segment, self._episode_from, comp["index"], self.offsets
             )
-            new_comp[SKILL_SEGMENTS] = self._segments[torch.as_tensor(comp["index"]).long().cpu().reshape(-1)]
+            current = torch.as_tensor(comp["index"]).long().cpu().reshape(-1)
+            new_comp[SKILL_SEGMENTS] = self._segments[current]
+            new_comp[SKILL_FRAMES_LEFT] = self._frames_left[current]
             new_comp[FINGERPRINT_KEY] = self._fingerprint
         except IndexError:  # a table from another (smaller) dataset: the policy's own table must answer
             new_comp[FINGERPRINT_KEY] = STALE_TABLE
@@ -194,6 +212,7 @@ class SkillAnnotationLookupStep(ProcessorStep):
         self.num_frames = int(self._skills.shape[0])
         self._fingerprint = table_fingerprint(self._skills, self._episode_from)
         self._segment, self._segments = segment_table(self._skills, self._episode_from)
+        self._frames_left = frames_to_run_end(self._skills, self._episode_from)
 
     def transform_features(self, features):
         return features

@@ -76,6 +76,14 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     """With skill_memory, the share of training samples whose previous skill reads "none" instead: the
     predictor then also learns to find the due clause from the states, for when its own earlier choice
     was wrong (a teacher-forced memory is always right)."""
+    completion_weight: float = 0.0
+    """Extra behaviour-cloning weight of the samples whose current frame lies within
+    ``completion_frames`` of the end of its annotated skill segment (the frames that finish a subtask:
+    the button's press, the drawer's last push), relative to 1 for the others; the batch's weights are
+    scaled to mean 1. Those frames are few in every demo and decide whether the subtask is done.
+    skill_source=annotations only; 0 = plain behaviour cloning."""
+    completion_frames: int = 8
+    """How many frames, up to and including the keyframe, count as a segment's completion."""
     max_instruction_tokens: int = 64
     """MiniLM tokens of the instruction the skill predictor reads; a 5-task Playtable chain instruction
     is ~40 tokens, so 32 would cut off its last task(s)."""
@@ -151,6 +159,16 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
         if not 0.0 <= self.skill_memory_dropout <= 1.0:
             raise ValueError(
                 f"--policy.skill_memory_dropout must be in [0, 1], got {self.skill_memory_dropout}."
+            )
+        if self.completion_weight < 0 or self.completion_frames < 1:
+            raise ValueError(
+                "--policy.completion_weight must be >= 0 and --policy.completion_frames >= 1, got "
+                f"{self.completion_weight} and {self.completion_frames}."
+            )
+        if self.completion_weight > 0 and self.skill_source != "annotations":
+            raise ValueError(
+                "--policy.completion_weight weights the frames before each annotated keyframe: use it with "
+                "--policy.skill_source=annotations (skill discovery has no keyframes)."
             )
         if self.skill_memory and (self.skill_source != "annotations" or self.skill_context != "rollout"):
             raise ValueError(

@@ -35,6 +35,7 @@ from kisa_lerobot.data.columns import SKILL_INDEX, UNKNOWN_SKILL
 from kisa_lerobot.policy_common.actions import ActionHead, ChunkExecutor
 from kisa_lerobot.policy_common.annotations import (
     FINGERPRINT_KEY,
+    SKILL_FRAMES_LEFT,
     SKILL_SEGMENT,
     SKILL_SEGMENTS,
     load_skill_table,
@@ -379,11 +380,29 @@ class LISAPolicy(PreTrainedPolicy):
         prefix = self._low_level_prefix(prefix, window.tasks)
         pred = self.policy(states, actions, prefix, valid, state_condition=cond)
         bc = self.action_head.loss(pred, low.targets, bc_mask)
+        if self.training and cfg.completion_weight > 0:
+            bc = bc * self._completion_weights(batch, b, device)
         per_sample = bc + hl_loss
         info["bc_loss"] = float(bc.mean().detach())
         info["vq_loss" if self.vq is not None else "skill_ce"] = float(hl_loss.mean().detach())
         loss = per_sample if reduction == "none" else per_sample.mean()
         return loss, info
+
+    def _completion_weights(self, batch: dict, b: int, device) -> torch.Tensor:
+        """[B] ``1 + completion_weight`` for samples in a segment's last ``completion_frames`` frames,
+        1 elsewhere, scaled to mean 1 over the batch."""
+        cfg = self.config
+        if SKILL_FRAMES_LEFT not in batch:
+            raise ValueError(
+                f"--policy.completion_weight needs the batch's {SKILL_FRAMES_LEFT!r}, which the preprocessor's "
+                "skill lookup step adds from the dataset: train through lerobot-train (or call the policy's "
+                "preprocessor on the batch)."
+            )
+        left = torch.as_tensor(batch[SKILL_FRAMES_LEFT]).long().reshape(-1).to(device)
+        if left.shape != (b,):
+            raise ValueError(f"{SKILL_FRAMES_LEFT} has shape {tuple(left.shape)}, expected ({b},).")
+        w = 1.0 + cfg.completion_weight * (left < cfg.completion_frames).float()
+        return w / w.mean()
 
     def _subtask_view(
         self, batch: dict, tasks: list[str], valid_w: torch.Tensor, decision: torch.Tensor
