@@ -73,6 +73,7 @@ BASE: dict[str, Any] = dict(
     # the skill predictor of the LISA variants on annotations also reads its previous decision's skill:
     # what keeps it on the due clause of a chain instruction (docs/results.md, issue 31)
     lisa_skill_memory=True,
+    lisa_completion_weight=0.0,
     train_jobs=2,
     train_num_workers=1,
     eval_chains=12,
@@ -273,6 +274,9 @@ class StudyConfig:
     lisa_skill_memory: bool | None = None
     """--policy.skill_memory of the LISA variants trained on annotations: their skill predictor also reads
     the skill its previous decision chose (the full preset, as the paper: off)."""
+    lisa_completion_weight: float | None = None
+    """--policy.completion_weight of the LISA variants trained on annotations: extra weight of the
+    samples in the last frames of each annotated segment (those that finish a subtask); 0 = none."""
     policy_window_loading: str | None = None
     """--policy.window_loading of every run: 'memory' (every preset: the history windows gathered from
     the policy data's columns held in memory; lerobot-train's own sampler shuffles uniformly over every

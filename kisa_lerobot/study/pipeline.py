@@ -223,6 +223,7 @@ def stage_policies(
                 d_model=r.policy_d_model,
                 subtask_instruction_prob=r.lisa_subtask_instruction_prob,
                 skill_memory=r.lisa_skill_memory,
+                completion_weight=r.lisa_completion_weight,
                 ema=None if r.policy_ema == "none" else r.policy_ema,
                 extra_args=list(extra_args),
             )

@@ -87,6 +87,9 @@ class PolicyRun:
     skill_memory: bool | None = None
     """LISA on annotations: the skill predictor also reads its previous decision's skill (None: the
     policy's default); not passed to LCBC or skill discovery, which have no annotated skills."""
+    completion_weight: float | None = None
+    """LISA on annotations: --policy.completion_weight (None: the policy's default); not passed to LCBC or
+    skill discovery, which have no keyframes."""
     ema: str | None = None
     """LeRobot's EMA of the policy weights, ``--ema.type`` (LeRobot >= 0.7; None: none). An EMA run is
     evaluated with the averaged weights (``pretrained_model_ema/``, what LeRobot pushes)."""
@@ -130,6 +133,8 @@ class PolicyRun:
             tuned.append(f"--policy.subtask_instruction_prob={self.subtask_instruction_prob}")
         if self.method in ANNOTATED_METHODS and self.skill_memory is not None:
             tuned.append(f"--policy.skill_memory={str(self.skill_memory).lower()}")
+        if self.method in ANNOTATED_METHODS and self.completion_weight:
+            tuned.append(f"--policy.completion_weight={self.completion_weight}")
         if self.ema is not None:
             tuned.append(f"--ema.type={self.ema}")
         if self.num_workers > 0 and self.device == "cpu":
