@@ -94,6 +94,12 @@ def test_lerobot_train_command_has_the_required_flags(tmp_path):
     assert not any(a.startswith("--ema") for a in cmd)
     plain = PolicyRun("lcbc", 0, tmp_path / "d", "local/x", tmp_path / "o", 10, 4)
     assert plain.pretrained_dir == tmp_path / "o" / "checkpoints" / "last" / "pretrained_model"
+    weighted = {
+        m: PolicyRun(m, 0, tmp_path / "d", "local/x", tmp_path / "o", 10, 4, completion_weight=3.0).command()
+        for m in ("lisa_gt", "lcbc", "lisa")
+    }
+    assert "--policy.completion_weight=3.0" in weighted["lisa_gt"]  # annotated LISA only: it reads keyframes
+    assert not any("completion" in a for m in ("lcbc", "lisa") for a in weighted[m])
     ema = PolicyRun("lcbc", 0, tmp_path / "d", "local/x", tmp_path / "o", 10, 4, ema="warmup")
     assert "--ema.type=warmup" in ema.command() and ema.pretrained_dir.name == "pretrained_model_ema"
     arm = PolicyRun(
