@@ -38,6 +38,7 @@ def _require_chromium() -> None:
 
 def open_in_chromium(html: Path, profile: Path, screenshot: Path) -> dict:
     """Load ``html`` headless; what the page did: console errors, requests, sections, images."""
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     errors, requests = [], []
@@ -63,7 +64,14 @@ def open_in_chromium(html: Path, profile: Path, screenshot: Path) -> dict:
                     review: [...document.querySelectorAll('#review tr.flag')].map(r => r.innerText),
                 })"""
             )
-            page.screenshot(path=str(screenshot), full_page=False)
+            for attempt in range(3):  # headless Chromium now and then fails a capture ("Unable to
+                try:  # capture screenshot") while it composites; the page itself is checked above
+                    page.screenshot(path=str(screenshot), full_page=False)
+                    break
+                except PlaywrightError:
+                    if attempt == 2:
+                        raise
+                    page.wait_for_timeout(500)
         finally:
             browser.close()
     return {**info, "errors": errors, "requests": requests}
