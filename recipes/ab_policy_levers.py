@@ -59,9 +59,12 @@ ARMS: dict[str, Arm] = {
     "completion_x4": Arm(("--policy.completion_weight=3",), only=ANNOTATED_METHODS),
     # LeRobot's EMA of the weights (Diffusion Policy's warmup schedule), the averaged weights evaluated
     "ema_warmup": Arm(("--ema.type=warmup",)),
-    # a third and twice the presets' Adam lr 3e-3 (the low level and LCBC; LISA's skill predictor keeps its own)
+    # the Adam lr of the low level and LCBC (LISA's skill predictor keeps its own): the presets' 6e-3,
+    # the 3e-3 they had before, a third of that, and twice the presets'
     "lr1e-3": Arm(("--policy.optimizer_lr=0.001",)),
+    "lr3e-3": Arm(("--policy.optimizer_lr=0.003",)),
     "lr6e-3": Arm(("--policy.optimizer_lr=0.006",)),
+    "lr1.2e-2": Arm(("--policy.optimizer_lr=0.012",)),
     # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),
     "steps_x5": Arm(steps=5.0),

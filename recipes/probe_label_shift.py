@@ -40,7 +40,7 @@ def run_probe(cfg: ShiftConfig) -> dict:
     from kisa_lerobot.study import pipeline as study
     from kisa_lerobot.study.ab import Arm, ArmResults, arm_runs, write_arm_results
     from kisa_lerobot.study.config import resolve
-    from kisa_lerobot.study.policy_data import _annotation_quality, stage_policy_data, write_variant
+    from kisa_lerobot.study.policy_data import annotation_quality, stage_policy_data, write_variant
     from kisa_lerobot.study.stages import Stage, run_stage
 
     if not cfg.shifts or any(s < 0 for s in cfg.shifts):
@@ -91,7 +91,7 @@ def run_probe(cfg: ShiftConfig) -> dict:
         if shift:
             pred = {e: shift_boundaries(a, shift) for e, a in labels.items()}
             variant = shifted_variant(shift, pred)
-        quality = _annotation_quality(pred, truth)
+        quality = annotation_quality(pred, truth)
         notes.append(
             f"`{name}` labels against the oracle's: " + ", ".join(f"{k} {v:.3f}" for k, v in quality.items())
         )

@@ -101,30 +101,30 @@ def load_skill_table(dataset_meta) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.from_numpy(skills), torch.from_numpy(episode_from)
 
 
+def run_index(skills: torch.Tensor, episode_from: torch.Tensor) -> torch.Tensor:
+    """Per global frame: which run of equal skills it is in, counted over the whole table; a run
+    never crosses an episode's start, so both tables below read their runs from this one count."""
+    n = int(skills.shape[0])
+    new_run = torch.ones(n, dtype=torch.bool)
+    new_run[1:] = (skills[1:] != skills[:-1]) | (episode_from[1:] == torch.arange(1, n))
+    return torch.cumsum(new_run.long(), 0) - 1
+
+
 def segment_table(skills: torch.Tensor, episode_from: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per global frame: the run of equal skills it is in, counted from its episode's start, and the
-    number of runs in its episode (frames outside every episode get 0 and 1)."""
-    n = int(skills.shape[0])
-    starts = episode_from == torch.arange(n)
-    changed = torch.ones(n, dtype=torch.bool)
-    changed[1:] = skills[1:] != skills[:-1]
-    new_run = (changed & ~starts).long()
-    new_run[starts] = 0
-    runs = torch.cumsum(new_run, 0)
-    segment = runs - runs[episode_from]
-    count = torch.zeros(n, dtype=torch.long)
+    number of runs in its episode."""
+    run = run_index(skills, episode_from)
+    segment = run - run[episode_from]
+    count = torch.zeros(int(skills.shape[0]), dtype=torch.long)
     count.scatter_reduce_(0, episode_from, segment, reduce="amax")
     return segment, count[episode_from] + 1
 
 
 def frames_to_run_end(skills: torch.Tensor, episode_from: torch.Tensor) -> torch.Tensor:
     """Per global frame: how many frames after it its run of equal skills (within its episode) goes on."""
-    n = int(skills.shape[0])
-    frame = torch.arange(n)
-    new_run = torch.ones(n, dtype=torch.bool)
-    new_run[1:] = (skills[1:] != skills[:-1]) | (episode_from[1:] == frame[1:])
-    run = torch.cumsum(new_run.long(), 0) - 1
-    last = torch.zeros(int(run[-1]) + 1 if n else 0, dtype=torch.long)
+    run = run_index(skills, episode_from)
+    frame = torch.arange(int(skills.shape[0]))
+    last = torch.zeros(int(run[-1]) + 1 if len(run) else 0, dtype=torch.long)
     last.scatter_reduce_(0, run, frame, reduce="amax", include_self=False)
     return last[run] - frame
 

@@ -93,9 +93,9 @@ class HistoryWindowConfig:
     """Gaussian noise added to the (normalised) state inputs in training only: robustness to the
     states a closed loop drifts into."""
 
-    optimizer_lr: float = 3e-3
+    optimizer_lr: float = 6e-3
     """Adam lr of the policy (LISA: of its low level; the skill predictor has its own). Paper 1e-4
-    constant; the default's 3e-3 with the cosine decay learns in the few thousand steps a CPU affords."""
+    constant; the default's 6e-3 with the cosine decay learns in the few thousand steps a CPU affords."""
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 10.0
     lr_schedule: str = "cosine"

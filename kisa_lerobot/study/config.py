@@ -61,7 +61,8 @@ BASE: dict[str, Any] = dict(
     policy_steps=1200,
     policy_batch_size=128,
     policy_d_model=64,
-    policy_lr=3e-3,
+    # twice the lr the presets had: the low level then learns the LED press on every seed (docs/results.md)
+    policy_lr=6e-3,
     skill_predictor_lr=1e-3,
     policy_window_loading="memory",
     policy_dropout=0.0,
@@ -254,7 +255,7 @@ class StudyConfig:
     preset). The step's cost is its matrix products, which grow with the square of the width, so a
     narrower model sees more samples in the same wall time."""
     policy_lr: float | None = None
-    """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 3e-3, decayed, to learn in few steps)."""
+    """LCBC / LISA low-level Adam lr (paper 1e-4; the small presets use 6e-3, decayed, to learn in few steps)."""
     skill_predictor_lr: float | None = None
     """LISA's skill-predictor lr (paper 1e-5, i.e. 10x below the policy's; the small presets use 1e-3,
     since at 1e-5 the high level barely moves in a few hundred steps)."""

@@ -22,7 +22,7 @@ of the demos (no cameras, no language rows) through LeRobot's map-style dataset,
 uniformly over every frame, with ``--policy.window_loading=memory``: the history windows come from the
 state / action / skill columns loaded once into tensors (``kisa_lerobot.policy_common.windows``), not
 from LeRobot's per-sample window queries; dropout 0, a cosine lr decay
-from 3e-3 and a state-only history (with few demos a decision transformer that sees its past actions
+from 6e-3 and a state-only history (with few demos a decision transformer that sees its past actions
 copies them). On a CPU all runs of a stage go through one warm server
 (``kisa_lerobot.study.warm_train``) that imports LeRobot and MiniLM once and forks a child per run
 calling LeRobot's own ``lerobot_train.main()`` with the recorded argv. Every preset but the full one

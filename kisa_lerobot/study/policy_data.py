@@ -107,7 +107,7 @@ def write_variant(
     return Path(out)
 
 
-def _annotation_quality(pred: dict, truth: dict) -> dict[str, float]:
+def annotation_quality(pred: dict, truth: dict) -> dict[str, float]:
     """Mean Table-1 figures (``prediction_metrics``, every column it has) of an annotator on the policy
     demos, whose oracle ground truth is known."""
     from kisa_lerobot.metrics import aggregate
@@ -189,11 +189,11 @@ def stage_policy_data(
         out = {
             "root": str(path),
             "repo_id": repo_id,
-            "quality": _annotation_quality(pred, truth),
+            "quality": annotation_quality(pred, truth),
             "boundary_offset": offset,
         }
         if align:
-            out["quality_instruction_only"] = _annotation_quality(
+            out["quality_instruction_only"] = annotation_quality(
                 _instruction_only(ds, results, annotator), truth
             )
         return out
@@ -242,7 +242,7 @@ def stage_policy_data(
         return {
             "root": str(path),
             "repo_id": repo_id,
-            "quality": _annotation_quality(pred, read_annotations(ds)),
+            "quality": annotation_quality(pred, read_annotations(ds)),
         }
 
     needed = needed_variants(r.methods)

@@ -117,9 +117,9 @@ def test_lisa_lerobot_train_resume_reload(lisa_run, annotated_dataset_root):
     groups = json.loads(
         (lisa_run / "checkpoints" / "000005" / "training_state" / "optimizer_param_groups.json").read_text()
     )
-    assert [g["initial_lr"] for g in groups] == [3e-3, 1e-3]  # policy lr, skill-predictor lr (defaults)
+    assert [g["initial_lr"] for g in groups] == [6e-3, 1e-3]  # policy lr, skill-predictor lr (defaults)
     # --policy.lr_schedule=cosine, resumed with --steps=5: both groups decayed to 0.1x at step 5
-    assert [g["lr"] for g in groups] == pytest.approx([3e-4, 1e-4])
+    assert [g["lr"] for g in groups] == pytest.approx([6e-4, 1e-4])
 
     from lerobot_policy_lisa import LISAPolicy
 
