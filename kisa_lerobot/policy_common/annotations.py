@@ -106,7 +106,7 @@ def run_index(skills: torch.Tensor, episode_from: torch.Tensor) -> torch.Tensor:
     never crosses an episode's start, so both tables below read their runs from this one count."""
     n = int(skills.shape[0])
     new_run = torch.ones(n, dtype=torch.bool)
-    new_run[1:] = (skills[1:] != skills[:-1]) | (episode_from[1:] == torch.arange(1, n))
+    new_run[1:] = (skills[1:] != skills[:-1]) | (episode_from[1:] == torch.arange(n)[1:])
     return torch.cumsum(new_run.long(), 0) - 1
 
 

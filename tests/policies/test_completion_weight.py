@@ -9,13 +9,17 @@ from lerobot.utils.collate import lerobot_collate_fn
 from test_subtask_instruction_view import _lisa
 
 from kisa_lerobot.data import read_annotations
-from kisa_lerobot.policy_common.annotations import SKILL_FRAMES_LEFT, frames_to_run_end
+from kisa_lerobot.policy_common.annotations import SKILL_FRAMES_LEFT, frames_to_run_end, segment_table
 
 
 def test_frames_left_count_to_the_end_of_each_run_within_its_episode():
     skills = torch.tensor([3, 3, 1, 1, 4, 4, 4, 2, 2, 2])
     episode_from = torch.tensor([0, 0, 0, 0, 4, 4, 4, 4, 4, 9])  # episodes of 4, 5 and 1 frames
     assert frames_to_run_end(skills, episode_from).tolist() == [1, 0, 1, 0, 2, 1, 0, 1, 0, 0]
+    # an empty table (a policy built before any annotated dataset is read) has no runs
+    empty = torch.zeros(0, dtype=torch.long)
+    assert frames_to_run_end(empty, empty).tolist() == []
+    assert [t.tolist() for t in segment_table(empty, empty)] == [[], []]
 
 
 def test_the_lookup_step_counts_frames_to_each_annotated_keyframe(annotated_dataset_root):
