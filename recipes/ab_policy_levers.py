@@ -67,6 +67,7 @@ ARMS: dict[str, Arm] = {
     "lr1.2e-2": Arm(("--policy.optimizer_lr=0.012",)),
     # the training budget itself: points of a learning curve over steps
     "steps_x2": Arm(steps=2.0),
+    "steps_x3": Arm(steps=3.0),
     "steps_x5": Arm(steps=5.0),
     # half the width: a step about half the cost, so twice the steps in about the same time
     "width64_steps_x2": Arm(("--policy.d_model=64",), steps=2.0),

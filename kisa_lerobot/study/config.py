@@ -55,10 +55,10 @@ BASE: dict[str, Any] = dict(
     align_to_task=True,
     kisa_boundary_offset="0",
     weak_ft_steps=300,
-    # one seed at ~7 epochs of the 100 demos rather than three at ~2: the training budget is what caps
+    # one seed at ~14 epochs of the 100 demos rather than three at ~5: the training budget is what caps
     # the policies (docs/results.md, issue 31), and 15 minutes on 2 cores buy one seed's worth
     policy_seeds=1,
-    policy_steps=1200,
+    policy_steps=2400,
     policy_batch_size=128,
     policy_d_model=64,
     # twice the lr the presets had: the low level then learns the LED press on every seed (docs/results.md)
@@ -77,8 +77,10 @@ BASE: dict[str, Any] = dict(
     lisa_completion_weight=0.0,
     train_jobs=2,
     train_num_workers=1,
-    eval_chains=12,
-    eval_envs=2,
+    # two rounds of 8 batched environments: one policy forward serves every slot, so 8 slots evaluate
+    # more chains in the same time than 2 (the results do not depend on the number of slots)
+    eval_chains=16,
+    eval_envs=8,
 )
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -104,6 +106,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_batch_size=8,
         policy_lr=1e-3,
         eval_chains=2,
+        eval_envs=2,
     ),
     "quick": {},
     # the quick preset's settings at the counts that separate the methods on 2 cores; the training
@@ -119,7 +122,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_seeds=3,
         policy_steps=8000,
         eval_chains=100,
-        eval_envs=8,
     ),
     # paper-like counts and the paper's training settings (GPU if present)
     "full": dict(
@@ -157,7 +159,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         train_jobs=1,
         train_num_workers=4,
         eval_chains=1000,
-        eval_envs=8,  # as the standard preset: one batched policy forward for 8 environments
     ),
 }
 
