@@ -55,6 +55,9 @@ ARMS: dict[str, Arm] = {
         steps=2.0,
         only=ANNOTATED_METHODS,
     ),
+    # noise on the instruction embeddings the skill predictor reads (training only): an unseen phrasing
+    # settled from the state rather than from its nearest training phrasing
+    "instruction_noise": Arm(("--policy.instruction_noise_std=0.025",), only=ANNOTATED_METHODS),
     # the frames that finish a subtask (the last 8 of each annotated segment) weigh 4x in the bc loss
     "completion_x4": Arm(("--policy.completion_weight=3",), only=ANNOTATED_METHODS),
     # LeRobot's EMA of the weights (Diffusion Policy's warmup schedule), the averaged weights evaluated

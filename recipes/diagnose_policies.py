@@ -76,9 +76,11 @@ def run(cfg: DiagnoseConfig) -> dict:
     from kisa_lerobot.sim.playtable.tasks import TASKS, task_set
     from kisa_lerobot.study.config import resolve
     from kisa_lerobot.study.diagnostics import (
+        JOINT_TASKS,
         closed_loop_skill_choice,
         conditional_success,
         high_level_accuracy,
+        oracle_skill_chains,
         oracle_skill_success,
         scene_state_bound,
     )
@@ -94,7 +96,15 @@ def run(cfg: DiagnoseConfig) -> dict:
         )
     out = runs / "diagnostics"
     out.mkdir(parents=True, exist_ok=True)
-    doc: dict = {"chaining": {}, "oracle_skill": {}, "high_level": {}, "closed_loop": {}, "tasks": tasks}
+    doc: dict = {
+        "chaining": {},
+        "oracle_skill": {},
+        "oracle_chains": {},
+        "study_subtask": {},
+        "high_level": {},
+        "closed_loop": {},
+        "tasks": tasks,
+    }
     all_chains = load_chains(root / "eval_chains" / "chains.json")
     doc["scene_state_bound"] = scene_state_bound(all_chains)
     chains = all_chains[: cfg.closed_loop_chains]
@@ -105,6 +115,7 @@ def run(cfg: DiagnoseConfig) -> dict:
                 res = json.loads((runs / "eval" / mode / m / f"seed{seed}" / "result.json").read_text())
                 doc["chaining"].setdefault(mode, {}).setdefault(m, []).append(conditional_success(res))
                 if m in cfg.diagnose_methods and mode == "subtask":
+                    doc["study_subtask"].setdefault(m, []).append(res["avg_len"])
                     for t in tasks:
                         if res["task_attempts"].get(t):
                             whole[t].append(res["task_successes"][t] / res["task_attempts"][t])
@@ -125,6 +136,15 @@ def run(cfg: DiagnoseConfig) -> dict:
             doc["oracle_skill"].setdefault(m, []).append(per_task)
             for t in tasks:
                 oracle[t].append(per_task[t]["rate"])
+            doc["oracle_chains"].setdefault(m, []).append(
+                oracle_skill_chains(
+                    ckpt / "checkpoints" / "last" / "pretrained_model",
+                    all_chains,
+                    seed=r.eval_seed,
+                    num_envs=r.eval_envs,
+                    progress=r.progress,
+                )
+            )
             doc["high_level"].setdefault(m, []).append(
                 high_level_accuracy(
                     ckpt / "checkpoints" / "last" / "pretrained_model",
@@ -149,9 +169,15 @@ def run(cfg: DiagnoseConfig) -> dict:
     (out / "diagnostics.json").write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
     _plot(tasks, oracle, whole, out / "low_level.png")
 
-    def pm(values) -> str:
+    def pm(values, scale: float = 100, digits: int = 1) -> str:
         v = np.asarray(values, dtype=float)
-        return f"{100 * np.nanmean(v):.1f} ± {100 * np.nanstd(v, ddof=1 if len(v) > 1 else 0):.1f}"
+        if not v.size:
+            return "n/a"
+        sd = np.nanstd(v, ddof=1 if len(v) > 1 else 0)
+        return f"{scale * np.nanmean(v):.{digits}f} ± {scale * sd:.{digits}f}"
+
+    def pm1(values) -> str:
+        return pm(values, scale=1, digits=2)
 
     lines = ["## Policy diagnostics (issue 31)", "", "### Chaining: success at subtask k given k - 1 (%)", ""]
     lines += ["| mode | method | k=1 | 2 | 3 | 4 | 5 |", "|---|---|---|---|---|---|---|"]
@@ -168,6 +194,32 @@ def run(cfg: DiagnoseConfig) -> dict:
     for t in tasks:
         cells = [pm(v) if v else "n/a" for v in (oracle[t], whole[t])]
         lines.append(f"| {t} | {TASKS[t].category} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"### The study's {len(all_chains)} chains with the oracle's skill at every decision (subtask mode)",
+        "",
+        "A joint task from an end of its range, or part-way (a previous subtask of the chain stopped where "
+        "the oracle saw it done): successes / attempts over the seeds.",
+        "",
+    ]
+    joint = list(JOINT_TASKS)
+    lines += ["| method | avg len, oracle's skill | avg len, the study | "]
+    lines[-1] += " | ".join(f"{t}: end / part-way" for t in joint) + " |"
+    lines += ["|---|---|---|" + "---|" * len(joint)]
+    for m, rows in doc["oracle_chains"].items():
+        cells = []
+        for t in joint:
+            k_end, n_end, k_mid, n_mid = (
+                sum(row["joint_start"][t][pos][i] for row in rows)
+                for pos in ("end", "part-way")
+                for i in (0, 1)
+            )
+            cells.append(f"{k_end}/{n_end} / {k_mid}/{n_mid}")
+        lines.append(
+            f"| {m} | {pm1([row['avg_len'] for row in rows])} | {pm1(doc['study_subtask'].get(m, []))} | "
+            + " | ".join(cells)
+            + " |"
+        )
     lines += ["", "### High level alone: skill accuracy at decision frames of the policy demos (%)", ""]
     lines += ["| method | chain/train | chain/eval | subtask/train | subtask/eval |", "|---|---|---|---|---|"]
     for m, rows in doc["high_level"].items():

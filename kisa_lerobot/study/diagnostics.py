@@ -8,6 +8,10 @@
   in chain mode, from each subtask's start in subtask mode, as at rollout) against the oracle's skill,
   instructed with the demos' own phrasings ("train") and with the held-out evaluation ones ("eval").
 - ``conditional_success``: from a chain evaluation, success at subtask k given success at k - 1.
+- ``oracle_skill_chains``: LISA's low level inside the study's chains (subtask mode, the oracle's
+  skill at every decision), so the states a chain leaves behind are the low level's start states; the
+  drawer and sliding-door tasks split by where their joint starts (an end of its range, or part-way:
+  a previous subtask of the chain stopped as soon as the oracle saw it done).
 
 Figures are written by ``recipes/diagnose_policies.py``.
 """
@@ -22,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from kisa_lerobot.sim.playtable.scene import DOOR_RANGE, DRAWER_RANGE
+from kisa_lerobot.sim.playtable.state import DRAWER, SLIDER
 from kisa_lerobot.sim.playtable.tasks import TASKS
 
 
@@ -434,3 +440,76 @@ def skill_confusions(
         pairs.update(f"{target} -> {names[c]}" for c in chosen if names[c] != target)
     total = sum(pairs.values())
     return {pair: n / total for pair, n in pairs.most_common(top)}
+
+
+# the tasks that move one joint, with the joint's index in scene_obs, the direction and its range
+JOINT_TASKS = {
+    "open_drawer": (DRAWER, 1, DRAWER_RANGE),
+    "close_drawer": (DRAWER, -1, DRAWER_RANGE),
+    "move_slider_right": (SLIDER, 1, DOOR_RANGE),
+    "move_slider_left": (SLIDER, -1, DOOR_RANGE),
+}
+
+
+def joint_start(task: str, scene_obs: np.ndarray, margin: float = 0.1) -> str:
+    """ "end" when the task's joint starts within ``margin`` of its range from the end the task moves
+    it away from (a closed drawer to open), else "part-way"."""
+    index, direction, span = JOINT_TASKS[task]
+    q = float(scene_obs[index]) / span
+    return "end" if (q < margin if direction > 0 else q > 1 - margin) else "part-way"
+
+
+class _OracleStartTap:
+    """A chain policy adapter whose high level decides the oracle's skill of the subtask, keeping the
+    scene state each subtask attempt started from: ``starts[(row, run, k)] = (task, scene_obs)``, the
+    observation the attempt's first action was chosen on."""
+
+    def __init__(self, adapter, env: _ChainTap):
+        self.adapter, self.env = adapter, env
+        policy = adapter.policy
+        policy.choose_skills = lambda instructions, states, valid, previous=None: oracle_skills(
+            policy, instructions
+        ).to(states.device)
+        self.starts: dict[tuple[int, int, int], tuple[str, np.ndarray]] = {}
+
+    def __getattr__(self, name):
+        return getattr(self.adapter, name)
+
+    def reset(self, batch_indices) -> None:
+        self.adapter.reset(batch_indices)
+
+    def act(self, obs, instructions):
+        env = self.env
+        for i, text in enumerate(instructions):
+            tasks, k = env.tasks[i], env.k[i]
+            if text and tasks is not None and k < len(tasks):
+                key = (i, env.run[i], k)
+                if key not in self.starts:
+                    self.starts[key] = (tasks[k], np.array(obs["environment_state"][i]))
+        return self.adapter.act(obs, instructions)
+
+
+def oracle_skill_chains(
+    checkpoint: str | Path, chains: Sequence, seed: int = 0, num_envs: int = 2, progress: bool = True
+) -> dict:
+    """A LISA checkpoint trained on annotations on ``chains`` in subtask mode (held-out phrasings), each
+    decision the oracle's skill of the subtask: ``avg_len``, ``task_attempts`` / ``task_successes`` and
+    ``joint_start`` ({task: {"end" | "part-way": [successes, attempts]}} for ``JOINT_TASKS``). Set
+    beside the study's own subtask-mode result, the difference is what the high level costs; set beside
+    ``oracle_skill_success`` (one-task episodes), what the states a chain leaves behind cost."""
+    res, env, tap = tapped_rollout(
+        checkpoint, chains, "subtask", "eval", seed, num_envs, progress, _OracleStartTap
+    )
+    split: dict[str, dict[str, list[int]]] = {t: {"end": [0, 0], "part-way": [0, 0]} for t in JOINT_TASKS}
+    for key, done in env.outcomes.items():
+        task, scene = tap.starts.get(key, (None, None))
+        if task in JOINT_TASKS:
+            cell = split[task][joint_start(task, scene)]
+            cell[0] += int(done)
+            cell[1] += 1
+    return {
+        "avg_len": float(res.avg_len),
+        "task_attempts": {t: int(n) for t, n in res.task_attempts.items() if n},
+        "task_successes": {t: int(res.task_successes[t]) for t, n in res.task_attempts.items() if n},
+        "joint_start": split,
+    }

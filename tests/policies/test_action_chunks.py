@@ -1,6 +1,6 @@
 """Action chunks, their execution at rollout, the binary gripper head and training-only state noise
 (``--policy.chunk_size`` / ``n_action_steps`` / ``temporal_ensemble_coeff`` / ``binary_gripper`` /
-``state_noise_std``), on LCBC and LISA."""
+``state_noise_std``; LISA's ``instruction_noise_std``), on LCBC and LISA."""
 
 from __future__ import annotations
 
@@ -186,6 +186,31 @@ def test_state_noise_only_in_training(kind, annotated_dataset_root):
     noisy.load_state_dict(quiet.state_dict())
     for step in range(3):  # rollout never adds noise
         assert torch.equal(quiet.select_action(_obs(step)), noisy.select_action(_obs(step)))
+
+
+def test_instruction_noise_only_in_training(annotated_dataset_root):
+    """LISA's skill predictor reads noisy instruction embeddings in training and clean ones otherwise;
+    without the noise (and without the subtask view's random draw) two training passes are equal."""
+    kw = {"skill_source": "annotations", "dropout": 0.0, "subtask_instruction_prob": 0.0}
+    for std, differ in ((0.0, False), (0.5, True)):
+        policy, _, _, batch, _, _ = _memory_batch(
+            "lisa", annotated_dataset_root, instruction_noise_std=std, **kw
+        )
+        policy.train()
+        (a, ia), (b, ib) = policy.forward(batch), policy.forward(batch)
+        assert (not torch.equal(a, b)) == differ and (ia["skill_ce"] != ib["skill_ce"]) == differ
+        assert ia["bc_loss"] == ib["bc_loss"]  # the low level reads no instruction noise
+        policy.eval()
+        assert torch.equal(policy.forward(batch)[0], policy.forward(batch)[0])
+    quiet = untrained_policy("lisa", dropout=0.0, skill_source="annotations", num_skills=3)
+    noisy = untrained_policy(
+        "lisa", dropout=0.0, skill_source="annotations", num_skills=3, instruction_noise_std=0.5
+    )
+    noisy.load_state_dict(quiet.state_dict())
+    for step in range(3):  # rollout never adds noise
+        assert torch.equal(quiet.select_action(_obs(step)), noisy.select_action(_obs(step)))
+    with pytest.raises(ValueError, match="instruction_noise_std"):
+        untrained_policy("lisa", skill_source="annotations", num_skills=3, instruction_noise_std=-0.1)
 
 
 def test_chunk_settings_are_checked():

@@ -95,6 +95,15 @@ def test_diagnostics_of_a_finished_study(study_run):
     for (run,) in closed.values():  # one seed, one chain: its attempts are scored
         assert run["attempts"] >= 1 and 0.0 <= run["right_skill_steps"] <= 1.0
         assert run["failed"] <= run["attempts"] and 0.0 <= run["avg_len"] <= 5.0
+    (chains,) = doc["oracle_chains"]["lisa_gt"]  # the study's chains, the oracle's skill
+    assert 0.0 <= chains["avg_len"] <= 5.0 and chains["task_attempts"]
+    assert all(chains["task_successes"][t] <= n for t, n in chains["task_attempts"].items())
+    for task, cells in chains["joint_start"].items():  # each joint task's attempts, split by its start
+        assert sum(n for _, n in cells.values()) == chains["task_attempts"].get(task, 0)
+    assert doc["study_subtask"]["lisa_gt"] == [
+        json.loads((root / "eval" / "subtask" / "lisa_gt" / "seed0" / "result.json").read_text())["avg_len"]
+    ]
+    assert "oracle's skill at every decision" in (root / "diagnostics" / "results.md").read_text()
     assert (root / "diagnostics" / "low_level.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -13,6 +13,7 @@ from kisa_lerobot.sim.playtable.tasks import TASKS
 from kisa_lerobot.study.diagnostics import (
     _decision_frames,
     conditional_success,
+    joint_start,
     one_task_episodes,
     oracle_skills,
     scene_state_bound,
@@ -94,3 +95,21 @@ def test_a_scene_only_high_level_stops_where_a_chain_returns_to_a_scene_asking_f
     assert scene_state_bound([(start, back_and_other)]) == 2.0  # the start scene, now asking for the drawer
     assert scene_state_bound([(start, on_then_drawer)]) == 3.0  # the LED-on scene, now the drawer
     assert scene_state_bound([(start, toggles), (start, back_and_other)]) == 3.5
+
+
+def test_a_joint_task_starts_at_an_end_of_its_range_or_part_way():
+    import numpy as np
+
+    from kisa_lerobot.sim.playtable.scene import DOOR_RANGE, DRAWER_RANGE
+    from kisa_lerobot.sim.playtable.state import DRAWER, SCENE_OBS_DIM, SLIDER
+
+    scene = np.zeros(SCENE_OBS_DIM)
+    assert joint_start("open_drawer", scene) == "end" and joint_start("move_slider_right", scene) == "end"
+    scene[DRAWER], scene[SLIDER] = 0.4 * DRAWER_RANGE, DOOR_RANGE  # a drawer left part-way, the door right
+    assert (
+        joint_start("open_drawer", scene) == "part-way" and joint_start("close_drawer", scene) == "part-way"
+    )
+    assert (
+        joint_start("move_slider_left", scene) == "end"
+        and joint_start("move_slider_right", scene) == "part-way"
+    )

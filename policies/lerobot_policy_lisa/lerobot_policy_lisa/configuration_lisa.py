@@ -76,6 +76,12 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
     """With skill_memory, the share of training samples whose previous skill reads "none" instead: the
     predictor then also learns to find the due clause from the states, for when its own earlier choice
     was wrong (a teacher-forced memory is always right)."""
+    instruction_noise_std: float = 0.0
+    """Gaussian noise (per dimension) added to the unit-norm MiniLM embeddings the skill predictor reads,
+    in training only. An unseen phrasing can embed about as close to the opposite task's phrasings as
+    to its own ("open" / "close", "left" / "right"); with noise the predictor learns to settle those
+    from the state, which in CALVIN's chains allows one of them only. 0.025 moves an embedding by about
+    0.5, the distance from a held-out phrasing to its nearest training phrasing."""
     completion_weight: float = 0.0
     """Extra behaviour-cloning weight of the samples whose current frame lies within
     ``completion_frames`` of the end of its annotated skill segment (the frames that finish a subtask:
@@ -159,6 +165,10 @@ class LISAConfig(HistoryWindowConfig, PreTrainedConfig):
         if not 0.0 <= self.skill_memory_dropout <= 1.0:
             raise ValueError(
                 f"--policy.skill_memory_dropout must be in [0, 1], got {self.skill_memory_dropout}."
+            )
+        if self.instruction_noise_std < 0:
+            raise ValueError(
+                f"--policy.instruction_noise_std must be >= 0, got {self.instruction_noise_std}."
             )
         if self.completion_weight < 0 or self.completion_frames < 1:
             raise ValueError(

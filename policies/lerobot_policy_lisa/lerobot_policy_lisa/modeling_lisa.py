@@ -327,6 +327,8 @@ class LISAPolicy(PreTrainedPolicy):
         if self.training and cfg.subtask_instruction_prob > 0 and cfg.skill_source == "annotations":
             hl_tasks, hl_valid_w = self._subtask_view(batch, window.tasks, valid_w, decision)
         text, text_mask = self._instruction(hl_tasks, device)
+        if self.training and cfg.instruction_noise_std > 0:
+            text = text + cfg.instruction_noise_std * torch.randn_like(text)
         skills_w = self.annotated_skills(batch, w).to(device) if cfg.skill_source == "annotations" else None
         previous = None
         if cfg.skill_memory:  # the annotated skill of the decision frame H before, as rollout's last choice
