@@ -60,6 +60,13 @@ def oracle_skills(policy, instructions: Sequence[str]) -> torch.Tensor:
     return torch.tensor([lookup[t] for t in instructions], dtype=torch.long)
 
 
+def decide_oracle_skills(policy) -> None:
+    """Bypass ``policy``'s high level: every decision is the oracle's skill of the instruction's task."""
+    policy.choose_skills = lambda instructions, states, valid, previous=None: oracle_skills(
+        policy, instructions
+    ).to(states.device)
+
+
 def scene_state_bound(chains: Sequence) -> float:
     """The average length a chain-mode high level that reads only the scene's symbolic state (and the
     chain's instruction) could reach on ``chains`` with a perfect low level: a chain stops at the first
@@ -118,10 +125,7 @@ def oracle_skill_success(
     from kisa_lerobot.study.rollout import make_rollout_env
 
     adapter = _annotated_lisa(checkpoint)
-    policy = adapter.policy
-    policy.choose_skills = lambda instructions, states, valid, previous=None: oracle_skills(
-        policy, instructions
-    ).to(states.device)
+    decide_oracle_skills(adapter.policy)
     vec = make_rollout_env(num_envs, 1, "subtask")
     out = {}
     try:
@@ -278,19 +282,28 @@ class _ChainTap:
         return obs, reward, terminated, truncated, info
 
 
-class _SkillTap:
-    """A chain policy adapter that records, after every step, the skill LISA's high level has each
-    live row executing (``policy.current_skills``), keyed by the row's subtask attempt."""
+class AdapterTap:
+    """A chain policy adapter seen through (``tapped_rollout``'s ``tap``): everything goes to the
+    wrapped ``adapter``; a subclass overrides ``act`` to record what it needs of ``env`` (the
+    ``_ChainTap``) and the policy."""
 
     def __init__(self, adapter, env: _ChainTap):
         self.adapter, self.env = adapter, env
-        self.chosen: dict[tuple[int, int, int], tuple[list[str], int, list[int]]] = {}
 
     def __getattr__(self, name):
         return getattr(self.adapter, name)
 
     def reset(self, batch_indices) -> None:
         self.adapter.reset(batch_indices)
+
+
+class _SkillTap(AdapterTap):
+    """A chain policy adapter that records, after every step, the skill LISA's high level has each
+    live row executing (``policy.current_skills``), keyed by the row's subtask attempt."""
+
+    def __init__(self, adapter, env: _ChainTap):
+        super().__init__(adapter, env)
+        self.chosen: dict[tuple[int, int, int], tuple[list[str], int, list[int]]] = {}
 
     def act(self, obs, instructions):
         actions = self.adapter.act(obs, instructions)
@@ -459,24 +472,15 @@ def joint_start(task: str, scene_obs: np.ndarray, margin: float = 0.1) -> str:
     return "end" if (q < margin if direction > 0 else q > 1 - margin) else "part-way"
 
 
-class _OracleStartTap:
+class _OracleStartTap(AdapterTap):
     """A chain policy adapter whose high level decides the oracle's skill of the subtask, keeping the
     scene state each subtask attempt started from: ``starts[(row, run, k)] = (task, scene_obs)``, the
     observation the attempt's first action was chosen on."""
 
     def __init__(self, adapter, env: _ChainTap):
-        self.adapter, self.env = adapter, env
-        policy = adapter.policy
-        policy.choose_skills = lambda instructions, states, valid, previous=None: oracle_skills(
-            policy, instructions
-        ).to(states.device)
+        super().__init__(adapter, env)
+        decide_oracle_skills(adapter.policy)
         self.starts: dict[tuple[int, int, int], tuple[str, np.ndarray]] = {}
-
-    def __getattr__(self, name):
-        return getattr(self.adapter, name)
-
-    def reset(self, batch_indices) -> None:
-        self.adapter.reset(batch_indices)
 
     def act(self, obs, instructions):
         env = self.env

@@ -27,7 +27,7 @@ from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
 from kisa_lerobot.sim.playtable.tasks import TASKS
-from kisa_lerobot.study.diagnostics import _ChainTap, demo_decisions, tapped_rollout
+from kisa_lerobot.study.diagnostics import AdapterTap, _ChainTap, demo_decisions, tapped_rollout
 from kisa_lerobot.study.stages import Stage, run_stage
 
 
@@ -82,25 +82,19 @@ class Decisions:
         return torch.where(prev < 0, num_skills, prev)
 
 
-class _DecisionRecorder:
+class _DecisionRecorder(AdapterTap):
     """A chain policy adapter that records every decision LISA's high level takes on a live row (its
     instruction, state window and validity, as ``choose_skills`` gets them) with the oracle's skill:
     that of the subtask the row's chain is on (``_ChainTap``)."""
 
     def __init__(self, adapter, env: _ChainTap):
-        self.adapter, self.env = adapter, env
+        super().__init__(adapter, env)
         policy = adapter.policy
         self.names = list(policy.config.skill_names)
         self._choose = policy.choose_skills
         policy.choose_skills = self._record
         self._oracle: list[int] = []
         self.parts: list[Decisions] = []
-
-    def __getattr__(self, name):
-        return getattr(self.adapter, name)
-
-    def reset(self, batch_indices) -> None:
-        self.adapter.reset(batch_indices)
 
     def act(self, obs, instructions):
         env = self.env
