@@ -76,6 +76,33 @@ def test_experts_chain_through_sampled_chains(physics_env):
     assert np.mean(lengths) >= 4.0, lengths
 
 
+@pytest.mark.parametrize(
+    "pair",
+    [("open_drawer", "close_drawer"), ("move_slider_right", "move_slider_left")],
+    ids=["drawer", "door"],
+)
+def test_joint_experts_succeed_from_where_the_last_oracle_fired(physics_env, pair):
+    """A drawer / door task after its opposite (as the articulated task set's chains allow) starts
+    part-way, where the oracle stopped the last one: the next oracle's threshold then lies millimetres
+    from the joint's end stop, so the expert must drive the joint all the way to the stop."""
+    from kisa_lerobot.sim.playtable.state import DRAWER, SLIDER, SymbolicState
+    from kisa_lerobot.study.diagnostics import joint_start
+
+    index, lo = (DRAWER, "closed") if pair[0] == "open_drawer" else (SLIDER, "left")
+    rng = np.random.default_rng(3)
+    starts = []
+    for seed in (0, 1):
+        state = SymbolicState(**{("drawer" if index == DRAWER else "slider"): lo})
+        chain = [pair[k % 2] for k in range(4)]
+        physics_env.reset(seed=seed, options={"initial_state": state, "tasks": chain})
+        for k, task in enumerate(chain):
+            scene = physics_env.unwrapped.scene_obs().copy()
+            starts.append(joint_start(task, scene))
+            ok, _ = run_expert(physics_env, task, rng)
+            assert ok, f"{task} (attempt {k}, seed {seed}) failed from joint position {scene[index]:.3f}"
+    assert "part-way" in starts, starts
+
+
 def test_perturbed_experts_label_clean_actions_and_still_succeed(physics_env):
     """DART-style execution on the articulated tasks: the executed move differs from the reported
     label (the unperturbed action), waits are not perturbed, and every task still completes."""

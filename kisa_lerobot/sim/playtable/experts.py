@@ -10,6 +10,8 @@ reports a task, and the next task's oracle compares against that instant. So the
 for the oracle to fire when the scene matches the task's symbolic effect: a rotated block is let go in
 the air and is reported once it lands; a pushed block gets a last full-speed strike and slides past
 10 cm on its own, off the pusher; an unstacked block is nudged over the edge and tips off by itself.
+A drawer or door is driven into its end stop (the hand aims past it): a task after its opposite
+starts where the last oracle fired, part-way, and its own threshold then lies millimetres from the stop.
 Every expert first rises with the gripper as it was (closing at once could grab a block just released
 between the pads). Oracles that need "gripper not touching the block at the start" (lift, push into
 drawer) then hold on the next task.
@@ -40,6 +42,8 @@ OPEN, CLOSE = 1.0, -1.0
 Z_SAFE = 0.19  # transit height of the tcp above the desk
 PRESS_SPEED = 0.25  # cap on |action| while pressing the button (5 mm / step)
 GRASP_CLEAR = 0.036  # tcp height above the supporting surface when grasping (pad bottoms 6 mm above it)
+END_PUSH = 0.02  # how far past a joint's end stop the hand aims when it drives a knob to that stop
+END_TOL = 0.002  # a driven joint within this of its end stop has arrived
 Target = Callable[[PlaytableEnv], tuple[np.ndarray, float]]
 
 
@@ -60,6 +64,7 @@ class Phase:
     name: str = ""
     speed: float | None = None  # cap on |action| for this phase (None: the expert's own speed)
     action: np.ndarray | None = None  # for a wait phase: the fixed action to send (default: hold)
+    until: Callable[[PlaytableEnv], bool] | None = None  # also ends the move when true (an end stop hit)
 
 
 def tcp(env: PlaytableEnv) -> np.ndarray:
@@ -141,6 +146,7 @@ class Expert:
                 err = pos - tcp(env)
                 yerr = _wrap(yaw - hand_yaw(env))
                 reached = np.linalg.norm(err) < ph.tol and abs(yerr) < 0.06
+                reached = reached or (ph.until is not None and ph.until(env))
                 if not reached and self._n < ph.max_steps:
                     self._n += 1
                     self._grip = ph.grip
@@ -384,25 +390,44 @@ class Expert:
         return out
 
     def _plan_slider(self, env, right):
-        q = float(env.scene_obs()[SLIDER])
-        knob = S.DOOR_KNOB + np.array([q, 0.0, 0.0])
-        out = self._knob_grab(env, knob, zpre=knob[2] + 0.07)
-        goal_q = S.DOOR_RANGE - 0.01 if right else 0.01
-        out.append(
-            self._move_to(knob + np.array([goal_q - q, 0, 0]), out[-2].target(env)[1], CLOSE, name="slide")
+        axis = np.array([1.0, 0.0, 0.0])
+        end = S.DOOR_RANGE if right else 0.0
+        return self._plan_to_end_stop(
+            env, SLIDER, S.DOOR_KNOB, axis, end, S.DOOR_KNOB[2] + 0.07, 0.07, "slide"
         )
-        out += self._release_and_rise(0.07)
-        return out
 
     def _plan_drawer(self, env, open_):
-        q = float(env.scene_obs()[DRAWER])
-        knob = S.DRAWER_KNOB + np.array([0.0, -q, 0.0])
-        out = self._knob_grab(env, knob, zpre=Z_SAFE)
-        goal_q = S.DRAWER_RANGE - 0.005 if open_ else 0.005
-        out.append(
-            self._move_to(knob + np.array([0, -(goal_q - q), 0]), out[-2].target(env)[1], CLOSE, name="pull")
-        )
-        out += self._release_and_rise(0.12)
+        axis = np.array([0.0, -1.0, 0.0])  # the knob moves towards -y as the drawer opens
+        end = S.DRAWER_RANGE if open_ else 0.0
+        return self._plan_to_end_stop(env, DRAWER, S.DRAWER_KNOB, axis, end, Z_SAFE, 0.12, "pull")
+
+    def _plan_to_end_stop(self, env, index, knob0, axis, end, zpre, rise, name) -> list[Phase]:
+        """Grab the knob of joint `index` (its centre `knob0 + q * axis` at joint position q) and drive
+        it to `end` of the joint's range: the hand aims END_PUSH past the stop and the drive ends when
+        the joint arrives. Aiming at the stop itself, a hand that ends within its position tolerance
+        leaves the joint short, and from a part-way start (where a chain's previous task left the joint
+        when its oracle fired) the oracle's threshold lies millimetres from the stop; a full-speed
+        drive into the stop is also what a cloned policy reproduces best. The descent to the knob
+        tracks the joint: a door left part-way is still running on to its detent's end."""
+        yaw = near_mod_pi(hand_yaw(env), np.pi / 2)
+        out = self._transit(env, (knob0 + float(env.scene_obs()[index]) * axis)[:2], yaw, OPEN, z=zpre)
+        dz = np.array([0.0, 0.0, self._u(-0.003, 0.003)])
+
+        def knob(e):
+            return knob0 + float(e.scene_obs()[index]) * axis + dz, yaw
+
+        def over(e):
+            p, _ = knob(e)
+            return np.array([p[0], p[1], zpre]), yaw
+
+        out.append(self._move_to(over, None, OPEN, tol=0.01, track=True, name="over"))
+        out.append(self._move_to(knob, None, OPEN, tol=0.004, track=True, name="knob"))
+        out.append(self._wait(CLOSE, int(self.rng.integers(6, 9))))
+        past = end + (END_PUSH if end > 0 else -END_PUSH)
+        drive = self._move_to(knob0 + past * axis, yaw, CLOSE, name=name)
+        drive.until = lambda e: abs(float(e.scene_obs()[index]) - end) < END_TOL
+        out.append(drive)
+        out += self._release_and_rise(rise)
         return out
 
     def _plan_button(self, env):
