@@ -220,6 +220,24 @@ def run(cfg: DiagnoseConfig) -> dict:
             + " | ".join(cells)
             + " |"
         )
+    lines += [
+        "",
+        "How far short of its oracle's threshold a failed joint attempt left the joint (median mm, failed "
+        "attempts): a few mm is a low level that stops just short, the whole threshold one that never "
+        "moved it.",
+        "",
+        "| method | " + " | ".join(f"{t}: end / part-way" for t in joint) + " |",
+        "|---|" + "---|" * len(joint),
+    ]
+    for m, rows in doc["oracle_chains"].items():
+        cells = []
+        for t in joint:
+            pair = []
+            for pos in ("end", "part-way"):
+                gaps = [g for row in rows for g in row["joint_shortfall"][t][pos]]
+                pair.append(f"{1000 * float(np.median(gaps)):.0f} ({len(gaps)})" if gaps else "-")
+            cells.append(" / ".join(pair))
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
     lines += ["", "### High level alone: skill accuracy at decision frames of the policy demos (%)", ""]
     lines += ["| method | chain/train | chain/eval | subtask/train | subtask/eval |", "|---|---|---|---|---|"]
     for m, rows in doc["high_level"].items():

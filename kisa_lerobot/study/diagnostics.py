@@ -28,7 +28,7 @@ import torch
 
 from kisa_lerobot.sim.playtable.scene import DOOR_RANGE, DRAWER_RANGE
 from kisa_lerobot.sim.playtable.state import DRAWER, SLIDER
-from kisa_lerobot.sim.playtable.tasks import TASKS
+from kisa_lerobot.sim.playtable.tasks import DRAWER_DELTA, SLIDER_DELTA, TASKS
 
 
 def conditional_success(result_doc: dict) -> list[float]:
@@ -455,19 +455,20 @@ def skill_confusions(
     return {pair: n / total for pair, n in pairs.most_common(top)}
 
 
-# the tasks that move one joint, with the joint's index in scene_obs, the direction and its range
+# the tasks that move one joint: the joint's index in scene_obs, the direction, its range and the
+# movement the task's oracle needs
 JOINT_TASKS = {
-    "open_drawer": (DRAWER, 1, DRAWER_RANGE),
-    "close_drawer": (DRAWER, -1, DRAWER_RANGE),
-    "move_slider_right": (SLIDER, 1, DOOR_RANGE),
-    "move_slider_left": (SLIDER, -1, DOOR_RANGE),
+    "open_drawer": (DRAWER, 1, DRAWER_RANGE, DRAWER_DELTA),
+    "close_drawer": (DRAWER, -1, DRAWER_RANGE, DRAWER_DELTA),
+    "move_slider_right": (SLIDER, 1, DOOR_RANGE, SLIDER_DELTA),
+    "move_slider_left": (SLIDER, -1, DOOR_RANGE, SLIDER_DELTA),
 }
 
 
 def joint_start(task: str, scene_obs: np.ndarray, margin: float = 0.1) -> str:
     """ "end" when the task's joint starts within ``margin`` of its range from the end the task moves
     it away from (a closed drawer to open), else "part-way"."""
-    index, direction, span = JOINT_TASKS[task]
+    index, direction, span, _ = JOINT_TASKS[task]
     q = float(scene_obs[index]) / span
     return "end" if (q < margin if direction > 0 else q > 1 - margin) else "part-way"
 
@@ -475,12 +476,14 @@ def joint_start(task: str, scene_obs: np.ndarray, margin: float = 0.1) -> str:
 class _OracleStartTap(AdapterTap):
     """A chain policy adapter whose high level decides the oracle's skill of the subtask, keeping the
     scene state each subtask attempt started from: ``starts[(row, run, k)] = (task, scene_obs)``, the
-    observation the attempt's first action was chosen on."""
+    observation the attempt's first action was chosen on, and for a joint task the farthest its joint
+    got the task's way: ``reach[(row, run, k)]`` (m)."""
 
     def __init__(self, adapter, env: _ChainTap):
         super().__init__(adapter, env)
         decide_oracle_skills(adapter.policy)
         self.starts: dict[tuple[int, int, int], tuple[str, np.ndarray]] = {}
+        self.reach: dict[tuple[int, int, int], float] = {}
 
     def act(self, obs, instructions):
         env = self.env
@@ -488,8 +491,13 @@ class _OracleStartTap(AdapterTap):
             tasks, k = env.tasks[i], env.k[i]
             if text and tasks is not None and k < len(tasks):
                 key = (i, env.run[i], k)
+                scene = np.array(obs["environment_state"][i])
                 if key not in self.starts:
-                    self.starts[key] = (tasks[k], np.array(obs["environment_state"][i]))
+                    self.starts[key] = (tasks[k], scene)
+                if tasks[k] in JOINT_TASKS:
+                    index, direction = JOINT_TASKS[tasks[k]][:2]
+                    moved = direction * float(scene[index] - self.starts[key][1][index])
+                    self.reach[key] = max(self.reach.get(key, 0.0), moved)
         return self.adapter.act(obs, instructions)
 
 
@@ -498,22 +506,29 @@ def oracle_skill_chains(
 ) -> dict:
     """A LISA checkpoint trained on annotations on ``chains`` in subtask mode (held-out phrasings), each
     decision the oracle's skill of the subtask: ``avg_len``, ``task_attempts`` / ``task_successes`` and
-    ``joint_start`` ({task: {"end" | "part-way": [successes, attempts]}} for ``JOINT_TASKS``). Set
-    beside the study's own subtask-mode result, the difference is what the high level costs; set beside
-    ``oracle_skill_success`` (one-task episodes), what the states a chain leaves behind cost."""
+    ``joint_start`` ({task: {"end" | "part-way": [successes, attempts]}} for ``JOINT_TASKS``) and
+    ``joint_shortfall`` ({task: {"end" | "part-way": [m, ...]}}: how far short of its oracle's threshold
+    each failed attempt's joint stayed, the last step excepted; near zero is a low level that stops
+    just short, the whole threshold one that never moved it). Set beside the study's own subtask-mode
+    result, the difference is what the high level costs; set beside ``oracle_skill_success``
+    (one-task episodes), what the states a chain leaves behind cost."""
     res, env, tap = tapped_rollout(
         checkpoint, chains, "subtask", "eval", seed, num_envs, progress, _OracleStartTap
     )
     split: dict[str, dict[str, list[int]]] = {t: {"end": [0, 0], "part-way": [0, 0]} for t in JOINT_TASKS}
+    short: dict[str, dict[str, list[float]]] = {t: {"end": [], "part-way": []} for t in JOINT_TASKS}
     for key, done in env.outcomes.items():
         task, scene = tap.starts.get(key, (None, None))
         if task in JOINT_TASKS:
-            cell = split[task][joint_start(task, scene)]
-            cell[0] += int(done)
-            cell[1] += 1
+            where = joint_start(task, scene)
+            split[task][where][0] += int(done)
+            split[task][where][1] += 1
+            if not done:
+                short[task][where].append(round(JOINT_TASKS[task][3] - tap.reach.get(key, 0.0), 4))
     return {
         "avg_len": float(res.avg_len),
         "task_attempts": {t: int(n) for t, n in res.task_attempts.items() if n},
         "task_successes": {t: int(res.task_successes[t]) for t, n in res.task_attempts.items() if n},
         "joint_start": split,
+        "joint_shortfall": short,
     }

@@ -72,6 +72,8 @@ def test_levers_reuse_the_study_and_train_each_arm_with_its_flags_and_budget(stu
 
 
 def test_diagnostics_of_a_finished_study(study_run):
+    from kisa_lerobot.study.diagnostics import JOINT_TASKS
+
     root, _ = study_run
     _run(
         "diagnose_policies.py",
@@ -100,6 +102,11 @@ def test_diagnostics_of_a_finished_study(study_run):
     assert all(chains["task_successes"][t] <= n for t, n in chains["task_attempts"].items())
     for task, cells in chains["joint_start"].items():  # each joint task's attempts, split by its start
         assert sum(n for _, n in cells.values()) == chains["task_attempts"].get(task, 0)
+        gaps = chains["joint_shortfall"][task]  # a failed attempt's joint stayed short of the threshold
+        assert {where: len(g) for where, g in gaps.items()} == {
+            where: n - k for where, (k, n) in cells.items()
+        }
+        assert all(0.0 < g <= JOINT_TASKS[task][3] for g in gaps["end"] + gaps["part-way"])
     assert doc["study_subtask"]["lisa_gt"] == [
         json.loads((root / "eval" / "subtask" / "lisa_gt" / "seed0" / "result.json").read_text())["avg_len"]
     ]
