@@ -65,6 +65,11 @@ def main() -> None:
     ap.add_argument(
         "--chains", type=int, default=50, help="expert chains of 5 (CALVIN protocol) to run (0 = skip)"
     )
+    ap.add_argument(
+        "--task_set",
+        default="all",
+        help="the tasks the chains draw from (tasks.TASK_SETS, e.g. 'articulated', the standard preset's)",
+    )
     args = ap.parse_args()
     os.sched_setaffinity(0, {args.core})
 
@@ -115,26 +120,34 @@ def main() -> None:
                 )
 
     if args.chains > 0:
-        print(f"\nscripted experts through {args.chains} sampled chains of 5 (each expert starts where the")
-        print("previous one was when the oracle reported its task):")
-        lengths = expert_chains(args.chains, args.seed)
+        print(
+            f"\nscripted experts through {args.chains} sampled chains of 5 of task set {args.task_set!r} (each"
+        )
+        print("expert starts where the previous one was when the oracle reported its task):")
+        lengths = expert_chains(args.chains, args.seed, args.task_set)
         rates = " / ".join(f"{100 * np.mean(lengths >= k):.0f}%" for k in range(1, 6))
         print(f"  success at 1..5: {rates}   average length {lengths.mean():.2f}")
 
 
-def expert_chains(n: int, seed: int) -> np.ndarray:
+def expert_chains(n: int, seed: int, tasks: str = "all") -> np.ndarray:
     """Completed length of each of `n` seeded chains of 5 run by the experts (CALVIN's protocol: a
-    chain stops at its first failure, 180 steps per subtask)."""
+    chain stops at its first failure, 180 steps per subtask), drawn from task set `tasks`. A task set
+    with few categories (the articulated one) repeats joints within a chain, so a drawer or door task
+    can start part-way, where its opposite's oracle stopped it."""
     from tqdm import tqdm
 
     from kisa_lerobot.sim.playtable.chains import sample_chains
     from kisa_lerobot.sim.playtable.env import PlaytableEnv
     from kisa_lerobot.sim.playtable.experts import run_expert
+    from kisa_lerobot.sim.playtable.tasks import task_set
 
+    chosen = None if tasks == "all" else task_set(tasks)  # "all": the chains the 34-task sampler draws
     env = PlaytableEnv(render=False)
     rng = np.random.default_rng(seed)
     out = []
-    for i, (state, chain) in enumerate(tqdm(sample_chains(n, seed=seed), desc="chains", leave=False)):
+    for i, (state, chain) in enumerate(
+        tqdm(sample_chains(n, seed=seed, tasks=chosen), desc="chains", leave=False)
+    ):
         env.reset(seed=seed + i, options={"initial_state": state, "tasks": chain})
         done = 0
         for task in chain:
