@@ -141,12 +141,11 @@ def expert_chains(n: int, seed: int, tasks: str = "all") -> np.ndarray:
     from kisa_lerobot.sim.playtable.experts import run_expert
     from kisa_lerobot.sim.playtable.tasks import task_set
 
-    chosen = None if tasks == "all" else task_set(tasks)  # "all": the chains the 34-task sampler draws
     env = PlaytableEnv(render=False)
     rng = np.random.default_rng(seed)
     out = []
     for i, (state, chain) in enumerate(
-        tqdm(sample_chains(n, seed=seed, tasks=chosen), desc="chains", leave=False)
+        tqdm(sample_chains(n, seed=seed, tasks=task_set(tasks)), desc="chains", leave=False)
     ):
         env.reset(seed=seed + i, options={"initial_state": state, "tasks": chain})
         done = 0

@@ -491,9 +491,9 @@ class _OracleStartTap(AdapterTap):
             tasks, k = env.tasks[i], env.k[i]
             if text and tasks is not None and k < len(tasks):
                 key = (i, env.run[i], k)
-                scene = np.array(obs["environment_state"][i])
+                scene = obs["environment_state"][i]
                 if key not in self.starts:
-                    self.starts[key] = (tasks[k], scene)
+                    self.starts[key] = (tasks[k], np.array(scene))
                 if tasks[k] in JOINT_TASKS:
                     index, direction = JOINT_TASKS[tasks[k]][:2]
                     moved = direction * float(scene[index] - self.starts[key][1][index])

@@ -278,11 +278,26 @@ class Expert:
     def _release_and_rise(self, dz: float = 0.08) -> list[Phase]:
         return [self._wait(OPEN, int(self.rng.integers(5, 8))), self._lift(dz, OPEN)]
 
-    def _knob_grab(self, env: PlaytableEnv, knob: np.ndarray, zpre: float) -> list[Phase]:
+    def _knob_grab(self, env: PlaytableEnv, knob_at, zpre: float, chase: bool = False) -> list[Phase]:
+        """Go over a knob at height `zpre`, descend onto it and close. `knob_at(env)`: the knob's centre
+        now, tracked during the descent; `chase`: first follow it at `zpre` too (a door left part-way
+        is still running on to its detent's end when the plan is made)."""
         yaw = near_mod_pi(hand_yaw(env), np.pi / 2)
-        out = self._transit(env, knob[:2], yaw, OPEN, z=zpre)
+        out = self._transit(env, knob_at(env)[:2], yaw, OPEN, z=zpre)
+        dz = np.array([0.0, 0.0, self._u(-0.003, 0.003)])
+        if chase:
+            out.append(
+                self._move_to(
+                    lambda e: (np.array([*knob_at(e)[:2], zpre]), yaw),
+                    None,
+                    OPEN,
+                    tol=0.01,
+                    track=True,
+                    name="over",
+                )
+            )
         out.append(
-            self._move_to(knob + np.array([0, 0, self._u(-0.003, 0.003)]), yaw, OPEN, tol=0.004, name="knob")
+            self._move_to(lambda e: (knob_at(e) + dz, yaw), None, OPEN, tol=0.004, track=True, name="knob")
         )
         out.append(self._wait(CLOSE, int(self.rng.integers(6, 9))))
         return out
@@ -407,22 +422,9 @@ class Expert:
         the joint arrives. Aiming at the stop itself, a hand that ends within its position tolerance
         leaves the joint short, and from a part-way start (where a chain's previous task left the joint
         when its oracle fired) the oracle's threshold lies millimetres from the stop; a full-speed
-        drive into the stop is also what a cloned policy reproduces best. The descent to the knob
-        tracks the joint: a door left part-way is still running on to its detent's end."""
-        yaw = near_mod_pi(hand_yaw(env), np.pi / 2)
-        out = self._transit(env, (knob0 + float(env.scene_obs()[index]) * axis)[:2], yaw, OPEN, z=zpre)
-        dz = np.array([0.0, 0.0, self._u(-0.003, 0.003)])
-
-        def knob(e):
-            return knob0 + float(e.scene_obs()[index]) * axis + dz, yaw
-
-        def over(e):
-            p, _ = knob(e)
-            return np.array([p[0], p[1], zpre]), yaw
-
-        out.append(self._move_to(over, None, OPEN, tol=0.01, track=True, name="over"))
-        out.append(self._move_to(knob, None, OPEN, tol=0.004, track=True, name="knob"))
-        out.append(self._wait(CLOSE, int(self.rng.integers(6, 9))))
+        drive into the stop is also what a cloned policy reproduces best. The grasp follows the joint."""
+        out = self._knob_grab(env, lambda e: knob0 + float(e.scene_obs()[index]) * axis, zpre, chase=True)
+        yaw = out[-2].target(env)[1]
         past = end + (END_PUSH if end > 0 else -END_PUSH)
         drive = self._move_to(knob0 + past * axis, yaw, CLOSE, name=name)
         drive.until = lambda e: abs(float(e.scene_obs()[index]) - end) < END_TOL
@@ -450,7 +452,7 @@ class Expert:
         q = float(env.scene_obs()[SWITCH])
         knob = S.SWITCH_KNOB + np.array([q, 0.0, 0.0])
         knob[2] = GRASP_CLEAR
-        out = self._knob_grab(env, knob, zpre=Z_SAFE)
+        out = self._knob_grab(env, lambda e, knob=knob: knob, zpre=Z_SAFE)
         goal_q = S.SWITCH_RANGE - 0.002 if on else 0.002
         out.append(
             self._move_to(knob + np.array([goal_q - q, 0, 0]), out[-2].target(env)[1], CLOSE, name="slide")
