@@ -134,7 +134,7 @@ def run(cfg: DiagnoseConfig) -> dict:
                 progress=r.progress,
             )
             doc["oracle_skill"].setdefault(m, []).append(per_task)
-            for t in tasks:
+            for t in per_task:
                 oracle[t].append(per_task[t]["rate"])
             doc["oracle_chains"].setdefault(m, []).append(
                 oracle_skill_chains(

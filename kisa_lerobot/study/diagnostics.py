@@ -89,11 +89,14 @@ def scene_state_bound(chains: Sequence) -> float:
 
 def one_task_episodes(task: str, n: int, seed: int) -> list:
     """``n`` one-task chains ``(start state, [task])``, start states drawn uniformly among CALVIN's 192
-    where the task is possible."""
+    where the task is possible; none for a task no start state allows (a block held or stacked, as
+    place_in_drawer and unstack_block need, only ever follows another task)."""
     from kisa_lerobot.sim.playtable.chains import is_possible
     from kisa_lerobot.sim.playtable.initial_states import INITIAL_STATES
 
     states = [s for s in INITIAL_STATES if is_possible(s, task)]
+    if not states:
+        return []
     rng = np.random.default_rng(seed)
     return [(states[int(i)], [task]) for i in rng.integers(len(states), size=n)]
 
@@ -120,7 +123,8 @@ def oracle_skill_success(
     progress: bool = True,
 ) -> dict[str, dict]:
     """{task: {"attempts", "successes", "rate", "category"}} for a LISA checkpoint trained on
-    annotations, each task run ``episodes_per_task`` times from start states where it is possible."""
+    annotations, each task run ``episodes_per_task`` times from start states where it is possible;
+    a task no CALVIN start state allows is left out (it is measured only inside chains)."""
     from kisa_lerobot.sim.playtable.evaluation import evaluate
     from kisa_lerobot.study.rollout import make_rollout_env
 
@@ -131,6 +135,8 @@ def oracle_skill_success(
     try:
         for i, task in enumerate(tasks):
             chains = one_task_episodes(task, episodes_per_task, seed + 7919 * i)
+            if not chains:
+                continue
             res = evaluate(adapter, vec, chains, seed=seed + 100_000 * i, progress=progress)
             n, k = res.task_attempts[task], res.task_successes[task]
             out[task] = {

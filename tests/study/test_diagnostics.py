@@ -53,6 +53,8 @@ def test_one_task_episodes_start_where_the_task_is_possible():
         t == ["close_drawer"] and is_possible(s, "close_drawer") for s, t in episodes
     )
     assert episodes == one_task_episodes("close_drawer", 12, seed=3)
+    # a held block (place_in_drawer) or a stack only ever follows another task: no one-task episode
+    assert one_task_episodes("place_in_drawer", 12, seed=3) == []
 
 
 def test_skill_choices_split_failures_into_the_low_level_and_the_high_levels_clause():
