@@ -35,7 +35,12 @@ print(json.dumps({"frames": int(indices[-1]) + 1, "encoded": len(indices), "rows
 
 @pytest.fixture(scope="module")
 def long_episode(tmp_path_factory) -> Path:
-    """One Playtable-format episode of FRAMES frames (32 px AV1), written by the demo writer."""
+    """One Playtable-format episode of FRAMES frames (32 px), written by the demo writer.
+
+    h264, not the demos' default AV1: on a loaded CI host SVT-AV1 3.0 once logged "The head in rc
+    paramqueue is not empty" on this episode and emitted a packet 2047 frames back, which the mp4
+    muxer refused. A Playtable episode of 5 tasks is at most 900 frames; the decoder under test
+    reads both codecs through the same PyAV path."""
     from kisa_lerobot.sim.playtable.demos import DemoConfig, EpisodeRecord, _write_shard
     from kisa_lerobot.sim.playtable.state import SymbolicState
 
@@ -55,7 +60,7 @@ def long_episode(tmp_path_factory) -> Path:
         action=np.zeros((FRAMES, 7), dtype=np.float32),
     )
     root = tmp_path_factory.mktemp("long") / "source"
-    _write_shard([record], DemoConfig(static_size=32, gripper_camera=False), root)
+    _write_shard([record], DemoConfig(static_size=32, gripper_camera=False, video_codec="h264"), root)
     return root
 
 
