@@ -33,6 +33,7 @@ BASE: dict[str, Any] = dict(
     max_tasks=5,
     task_set="articulated",
     demo_perturb=0.0,
+    demo_partway_drawer=0.0,
     demo_video_codec="libsvtav1",
     static_size=64,
     demo_workers=2,
@@ -200,6 +201,9 @@ class StudyConfig:
     demo_perturb: float | None = None
     """DART-style demos (DemoConfig.perturb_actions): the experts execute N(0, this)-perturbed moves and
     the demos record the clean action, so policies see corrections from off-path states."""
+    demo_partway_drawer: float | None = None
+    """The share of demos whose drawer starts part-way (DemoConfig.partway_drawer), where a policy's
+    previous drawer task leaves it in the evaluation's chains; the experts always drive to the stop."""
     demo_video_codec: str | None = None
     """The demos' camera codec (DemoConfig.video_codec): "libsvtav1" (LeRobot's default) or "h264"."""
     static_size: int | None = None

@@ -59,6 +59,7 @@ def demo_config(r: Resolved, name: str, out: Path, seed: int, train: int, test: 
         max_tasks=r.max_tasks,
         task_set=r.task_set,
         perturb_actions=r.demo_perturb,
+        partway_drawer=r.demo_partway_drawer,
         seed=seed,
         static_size=r.static_size,
         video_codec=r.demo_video_codec,
@@ -83,7 +84,10 @@ def stage_demos(r: Resolved, root: Path) -> dict[str, Path]:
     ):
         d = root / "demos" / name
         cfg = demo_config(r, name, d / "data", seed, train, test)
-        res = run_stage(Stage(f"demos/{name}", d, asdict(cfg)), lambda cfg=cfg: _paths(generate_demos(cfg)))
+        conf = asdict(cfg)
+        if not cfg.partway_drawer:  # its default: demos recorded before the option still resume
+            del conf["partway_drawer"]
+        res = run_stage(Stage(f"demos/{name}", d, conf), lambda cfg=cfg: _paths(generate_demos(cfg)))
         out.update({f"{name}_{k}": Path(v) for k, v in res.items()})
     return out
 

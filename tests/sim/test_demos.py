@@ -321,3 +321,22 @@ def test_an_expert_whose_precondition_the_scene_breaks_redraws_the_episode():
         env.close()
     assert record.seed != episode_seed(cfg.seed, "test", 17, 0)
     assert len(record.keyframes) == len(record.tasks) >= cfg.min_tasks
+
+
+def test_partway_drawer_demos_start_the_drawer_partway(small_env, tmp_path):
+    """partway_drawer=1: every episode's drawer starts inside the part-way range of its start state
+    (recorded in the episode's scene); 0, the default, leaves it at the end of its range."""
+    from kisa_lerobot.sim.playtable.env import partway_drawer_range
+    from kisa_lerobot.sim.playtable.state import DRAWER
+
+    for share in (0.0, 1.0):
+        cfg = small_config(tmp_path, task_set="articulated", partway_drawer=share)
+        for index in range(2):
+            rec = generate_with_retries(small_env, cfg, "train", index)
+            q = float(rec.environment_state[0][DRAWER])
+            if share:
+                lo, hi = partway_drawer_range(rec.initial_state)
+                assert lo - 2e-3 <= q <= hi + 2e-3 and q == pytest.approx(rec.scene["drawer_start"], abs=2e-3)
+            else:
+                assert "drawer_start" not in rec.scene
+                assert q == pytest.approx(0.0 if rec.initial_state.drawer == "closed" else 0.2, abs=2e-3)

@@ -197,3 +197,25 @@ def test_dart_records_the_experts_correction_from_the_perturbed_state(physics_en
             corrections += int(np.linalg.norm(action[:3] - label[:3]) > 0.1)
         physics_env.step(action)
     assert moves > 20 and corrections > 10
+
+
+def test_drawer_experts_succeed_from_a_partway_start(physics_env):
+    """A drawer reset part-way (where a policy's drawer task leaves it: its oracle fires there) is
+    where the reset puts it, and the drawer experts finish their task from it; a position with less
+    than the oracle's threshold ahead is refused by name."""
+    from kisa_lerobot.sim.playtable.env import partway_drawer_range
+    from kisa_lerobot.sim.playtable.state import DRAWER, SymbolicState
+
+    rng = np.random.default_rng(5)
+    for seed, (drawer, chain) in enumerate((("closed", ["open_drawer"]), ("open", ["close_drawer"]))):
+        state = SymbolicState(drawer=drawer, blue_block="drawer" if drawer == "open" else "table")
+        lo, hi = partway_drawer_range(state)
+        for q in (lo + 0.2 * (hi - lo), hi - 0.1 * (hi - lo)):
+            physics_env.reset(
+                seed=seed, options={"initial_state": state, "tasks": chain, "drawer_position": q}
+            )
+            assert physics_env.scene_obs()[DRAWER] == pytest.approx(q, abs=2e-3)
+            ok, _ = run_expert(physics_env, chain[0], rng)
+            assert ok, f"{chain[0]} failed from a {drawer} drawer at {q:.3f} m"
+        with pytest.raises(ValueError, match="drawer_position"):
+            physics_env.reset(options={"initial_state": state, "drawer_position": hi + 0.01})

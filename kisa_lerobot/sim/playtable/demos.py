@@ -60,6 +60,7 @@ VIDEO_CODECS = {
     "h264": {"vcodec": "h264", "preset": "ultrafast"},
 }
 PHRASING_STREAM = 7  # SeedSequence entropy of the episode's phrasing draws (beside its seed)
+PARTWAY_STREAM = 8  # ... and of its part-way drawer draw
 STATS_SIDE = 32  # image stats of an episode use a pixel grid of at most ~32 px a side (see _video_stats)
 
 
@@ -80,6 +81,11 @@ class DemoConfig:
     """DART-style demos: the experts execute their action plus N(0, this) on the translation (in units
     of the 2 cm / step maximum) and the dataset records the unperturbed action, so the demos show
     corrections from off-path states. 0 = the plain expert (its own small noise only)."""
+    partway_drawer: float = 0.0
+    """The share of episodes whose drawer starts part-way (env.partway_drawer_range, uniform) rather
+    than at the end of its range: where a policy's previous drawer task leaves it in CALVIN's chains
+    (its oracle fires part-way), which the experts, driving to the end stop, never leave. Drawn from
+    its own seed stream: 0 gives the same episodes as before the option."""
     static_size: int = 128
     gripper_camera: bool = True
     video_codec: str = "libsvtav1"
@@ -249,6 +255,7 @@ def draw_demo_chain(rng: np.random.Generator, cfg: DemoConfig) -> tuple[Symbolic
 def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
     """Run the experts through one sampled chain; raise DemoFailedError if any subtask fails.
     With `env.unwrapped.stage_cpu` set to a dict, the CPU time of each stage accumulates there."""
+    from kisa_lerobot.sim.playtable.env import partway_drawer_range
     from kisa_lerobot.sim.playtable.experts import PreconditionError, make_expert
     from kisa_lerobot.sim.playtable.tasks import draw_instructions
 
@@ -260,8 +267,14 @@ def generate_episode(env, seed: int, cfg: DemoConfig) -> EpisodeRecord:
     base = env.unwrapped
     cpu = base.stage_cpu
     t = time.process_time() if cpu is not None else 0.0
-    obs, info = env.reset(seed=seed, options={"initial_state": state, "tasks": tasks})
+    options = {"initial_state": state, "tasks": tasks}
+    partway = np.random.default_rng([seed, PARTWAY_STREAM])
+    if partway.random() < cfg.partway_drawer:
+        options["drawer_position"] = partway.uniform(*partway_drawer_range(state))
+    obs, info = env.reset(seed=seed, options=options)
     scene = base.scene_draw.summary()
+    if "drawer_position" in options:
+        scene["drawer_start"] = float(options["drawer_position"])  # m; absent: the end of its range
     _add_cpu(cpu, "reset", t)
     frames: dict[str, list] = {"static": [], "gripper": [], "state": [], "env": [], "action": []}
 
@@ -663,6 +676,7 @@ def scene_meta(cfg: DemoConfig, split: str) -> dict:
         "excluded_compositions": sorted(list(c) for c in exclude),
         "required_compositions": sorted(list(c) for c in require),
         "perturb_actions": cfg.perturb_actions,
+        "partway_drawer": cfg.partway_drawer,
         "static_size": cfg.static_size,
         "gripper_camera": cfg.gripper_camera,
     }
@@ -727,6 +741,10 @@ def generate_demos(cfg: DemoConfig, timings: list[dict] | None = None) -> dict[s
     """Generate every split of `cfg` (resuming any interrupted one); `timings`: see generate_split."""
     if cfg.min_tasks < 1 or cfg.max_tasks < cfg.min_tasks:
         raise ConfigError(f"need 1 <= min_tasks <= max_tasks, got {cfg.min_tasks}..{cfg.max_tasks}")
+    if not 0.0 <= cfg.partway_drawer <= 1.0:
+        raise ConfigError(
+            f"DemoConfig.partway_drawer is a share of episodes in [0, 1], got {cfg.partway_drawer}."
+        )
     if cfg.video_codec not in VIDEO_CODECS:
         raise ConfigError(
             f"Unknown DemoConfig.video_codec {cfg.video_codec!r}; use one of {sorted(VIDEO_CODECS)}."

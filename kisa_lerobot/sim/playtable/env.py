@@ -58,6 +58,33 @@ SETTLE_STEPS = 150  # substeps of settling after placing objects (0.25 s)
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
+def partway_drawer_range(state: SymbolicState) -> tuple[float, float]:
+    """Where a chain's previous task can leave the drawer on `state`'s side of its range with the
+    next drawer task's whole oracle threshold still ahead: closed, at most DRAWER_RANGE - DRAWER_DELTA
+    open (open_drawer can still succeed); open, at least DRAWER_DELTA (close_drawer can). A policy's
+    drawer task ends where the oracle fires, part-way, not at the end stop the experts drive to."""
+    from kisa_lerobot.sim.playtable.tasks import DRAWER_DELTA
+
+    if state.drawer == "closed":
+        return 0.0, S.DRAWER_RANGE - DRAWER_DELTA
+    return DRAWER_DELTA, S.DRAWER_RANGE
+
+
+def drawer_start(state: SymbolicState, position: float | None = None) -> float:
+    """The drawer's joint position at reset: the end of its range `state` names, or `position` (m),
+    which must lie in `partway_drawer_range(state)`."""
+    if position is None:
+        return 0.0 if state.drawer == "closed" else S.DRAWER_RANGE
+    lo, hi = partway_drawer_range(state)
+    if not lo <= float(position) <= hi:
+        raise ValueError(
+            f"options['drawer_position'] {position} m is outside [{lo:.3f}, {hi:.3f}], where a "
+            f"{state.drawer} drawer can start with a whole drawer task ahead; pick a position in that "
+            "range or leave the option out (the end of the range)."
+        )
+    return float(position)
+
+
 def quat_to_euler(q: np.ndarray) -> np.ndarray:
     """MuJoCo (w, x, y, z) quaternion -> extrinsic xyz euler (roll, pitch, yaw), scipy's "xyz"."""
     w, x, y, z = q
@@ -293,11 +320,12 @@ class PlaytableEnv(gym.Env):
             "instruction_mode",
             "phrasing",
             "max_episode_steps",
+            "drawer_position",
         }
         if unknown:
             raise ValueError(
                 f"Unknown reset options {sorted(unknown)}; use initial_state, tasks, instruction_mode, "
-                "phrasing, max_episode_steps."
+                "phrasing, max_episode_steps, drawer_position."
             )
         rng = self.np_random
         if seed is not None:
@@ -317,7 +345,7 @@ class PlaytableEnv(gym.Env):
             state = sample_initial_state(rng)
         if not isinstance(state, SymbolicState):
             raise TypeError(f"options['initial_state'] must be a SymbolicState, got {type(state).__name__}.")
-        self._place(state, rng)
+        self._place(state, rng, drawer_start(state, options.get("drawer_position")))
 
         tasks = list(options.get("tasks") or [])
         if tasks:
@@ -483,12 +511,12 @@ class PlaytableEnv(gym.Env):
         mujoco.mju_mulQuat(out, dq, quat0)
         m.cam_quat[cam] = out
 
-    def _place(self, state: SymbolicState, rng: np.random.Generator) -> None:
-        """Fixtures exactly per `state`; blocks at seeded continuous poses inside their places."""
+    def _place(self, state: SymbolicState, rng: np.random.Generator, drawer: float) -> None:
+        """Fixtures per `state` (the drawer at `drawer` m); blocks at seeded continuous poses inside
+        their places."""
         m, d, ids = self.model, self.data, self.ids
         mujoco.mj_resetData(m, d)
         d.qpos[ids["slider"]] = 0.0 if state.slider == "left" else S.DOOR_RANGE
-        drawer = 0.0 if state.drawer == "closed" else S.DRAWER_RANGE
         d.qpos[ids["drawer"]] = drawer
         d.qpos[ids["switch"]] = S.SWITCH_RANGE if state.lightbulb else 0.0
         self._led, self._bulb, self._button_armed = bool(state.led), bool(state.lightbulb), True
