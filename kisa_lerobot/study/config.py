@@ -33,10 +33,7 @@ BASE: dict[str, Any] = dict(
     max_tasks=5,
     task_set="articulated",
     demo_perturb=0.0,
-    # every demo's drawer starts part-way, where a policy's previous drawer task leaves it in the
-    # evaluation's chains: LISA+GT's drawer from part-way and the study's rows rise with the share
-    # (docs/results.md, issue 31); 0 gives the demos of the runs before the option
-    demo_partway_drawer=1.0,
+    demo_partway_drawer=0.0,
     demo_video_codec="libsvtav1",
     static_size=64,
     demo_workers=2,
@@ -125,6 +122,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         kisa_steps=1200,
         policy_seeds=3,
         policy_steps=8000,
+        # every demo's drawer starts part-way, where a policy's previous drawer task leaves it in the
+        # evaluation's chains: LISA+GT's drawer from part-way and its subtask-mode row rise with the
+        # share at 3 seeds; the quick preset's one seed at 100 demos fell with it (docs/results.md)
+        demo_partway_drawer=1.0,
         eval_chains=100,
     ),
     # paper-like counts and the paper's training settings (GPU if present)
@@ -205,9 +206,9 @@ class StudyConfig:
     """DART-style demos (DemoConfig.perturb_actions): the experts execute N(0, this)-perturbed moves and
     the demos record the clean action, so policies see corrections from off-path states."""
     demo_partway_drawer: float | None = None
-    """The share of demos whose drawer starts part-way (DemoConfig.partway_drawer; every preset: all
-    of them), where a policy's previous drawer task leaves it in the evaluation's chains; the experts
-    always drive to the stop, so without it the demos show drawer tasks from an end only."""
+    """The share of demos whose drawer starts part-way (DemoConfig.partway_drawer; the standard
+    preset: all of them), where a policy's previous drawer task leaves it in the evaluation's chains;
+    the experts drive to the stop, so without it part-way starts are rare in the demos."""
     demo_video_codec: str | None = None
     """The demos' camera codec (DemoConfig.video_codec): "libsvtav1" (LeRobot's default) or "h264"."""
     static_size: int | None = None
