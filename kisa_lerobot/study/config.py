@@ -124,7 +124,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         policy_steps=8000,
         # every demo's drawer starts part-way, where a policy's previous drawer task leaves it in the
         # evaluation's chains: LISA+GT's drawer from part-way and its subtask-mode row rise with the
-        # share at 3 seeds; the quick preset's one seed at 100 demos fell with it (docs/results.md)
+        # share at 3 seeds; at the quick preset's 100 demos its LISA+GT fell with it (docs/results.md)
         demo_partway_drawer=1.0,
         eval_chains=100,
     ),
